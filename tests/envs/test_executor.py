@@ -1,0 +1,61 @@
+import numpy as np
+import pytest
+
+from imanip.envs.geometry import axis_angle_quat, quat_multiply
+
+pytestmark = pytest.mark.sim
+
+
+@pytest.fixture(scope="module")
+def executor(simulator):
+    import gymnasium as gym
+
+    import mani_skill.envs  # noqa: F401
+    from imanip.envs import KeyframeExecutor
+
+    env = gym.make("PickCube-v1", obs_mode="state", sim_backend="physx_cpu", control_mode="pd_joint_pos")
+    env.reset(seed=0)
+    ex = KeyframeExecutor(env.unwrapped)
+    ex.reset()
+    yield ex
+    env.close()
+
+
+def _random_pose(rng):
+    p = rng.uniform([-0.2, -0.25, 0.05], [0.2, 0.25, 0.35])
+    down = np.array([0.0, 1.0, 0.0, 0.0])
+    q = quat_multiply(axis_angle_quat([0, 0, 1], rng.uniform(-np.pi / 2, np.pi / 2)), down)
+    tilt_axis = np.append(rng.normal(size=2), 0.0)
+    q = quat_multiply(axis_angle_quat(tilt_axis, rng.uniform(0, np.radians(25))), q)
+    return p, q
+
+
+def test_reaches_random_reachable_poses(executor):
+    rng = np.random.default_rng(0)
+    results = []
+    while len(results) < 20:
+        p, q = _random_pose(rng)
+        if executor.inverse_kinematics(p, q)[0] is None:
+            continue  # not reachable: not part of this test
+        r = executor.move_to(p, q, gripper_open=bool(rng.integers(2)))
+        results.append(r)
+        assert r.reached, r
+        assert r.position_error < 0.005 and r.rotation_error_deg < 5.0, r
+    assert all(r.steps > 0 for r in results)
+
+
+def test_unreachable_pose_is_reported_and_robot_stays(executor):
+    before = executor.qpos().copy()
+    r = executor.move_to([1.5, 0.0, 0.3], [0.0, 1.0, 0.0, 0.0])
+    assert not r.reached and r.status.startswith("unreachable")
+    assert r.steps == 0
+    np.testing.assert_allclose(executor.qpos(), before, atol=1e-4)
+
+
+def test_gripper_opens_and_closes(executor):
+    p, q = executor.tcp_pose()
+    executor.move_to(p, q, gripper_open=False)
+    closed = executor.qpos()[-2:].sum()
+    executor.move_to(p, q, gripper_open=True)
+    opened = executor.qpos()[-2:].sum()
+    assert opened > closed + 0.03
