@@ -40,7 +40,7 @@ class OpenDrawerEnv(SkillEnv):
         # Beside the robot's reach, forward enough for the front camera to see the drawer
         # faces at a slant; turning it further towards the camera puts the handles out of reach.
         x = rng.uniform(0.0, 0.08)
-        y = rng.uniform(0.18, 0.24)
+        y = rng.uniform(0.23, 0.27)
         self.cabinet_yaw = rng.uniform(-np.radians(15), np.radians(5))
         q = axis_angle_quat([0, 0, 1], self.cabinet_yaw)
         self.cabinet.set_pose(Pose.create_from_pq(torch.tensor([[x, y, 0.0]]), torch.from_numpy(np.asarray([q], dtype=np.float32))))
@@ -61,7 +61,7 @@ class OpenDrawerEnv(SkillEnv):
         # handle, fingers closing horizontally across the vertical bar.
         yaw = np.arctan2(-pull_dir[1], -pull_dir[0])
         q = quat_multiply(axis_angle_quat([0, 0, 1], yaw), axis_angle_quat([0, 1, 0], np.pi / 2))
-        yield Waypoint(p + pull_dir * 0.08, q, True)
+        yield Waypoint(p + pull_dir * 0.10, q, True)
         yield Waypoint(p, q, True)
         yield Waypoint(p, q, False)
         yield Waypoint(p + pull_dir * (OPEN_DISTANCE + 0.02), q, False)
