@@ -17,6 +17,16 @@ PLINTH = 0.07  # raised so the hand, fingers vertical, clears the table at the b
 MAX_OPEN = 0.18
 HANDLE_OUT = 0.035  # the handle bar's distance in front of the drawer face
 
+# A drawer's box, in its link frame (centred on the drawer): inner half sizes of the
+# sliding box, and the free space inside its walls, above its floor.
+INNER_X = WIDTH / 2 - WALL - 0.004
+INNER_Y = DEPTH / 2 - WALL / 2 - 0.004
+INNER_HALF_H = DRAWER_H / 2 - 0.004
+FLOOR_TOP = -INNER_HALF_H + 0.008
+WALL_TOP = INNER_HALF_H * 0.8
+CAVITY_X = INNER_X - WALL
+CAVITY_Y = INNER_Y - WALL
+
 BODY_RGBA = (0.55, 0.36, 0.22, 1.0)
 DRAWER_RGBA = (0.70, 0.52, 0.33, 1.0)
 HANDLE_RGBA = (0.15, 0.15, 0.15, 1.0)
@@ -51,9 +61,7 @@ def build_cabinet(scene, name: str = "cabinet"):
         z = PLINTH + WALL / 2 + i * (DRAWER_H + WALL)
         _box(root, (0, 0, z), (hx, hy, WALL / 2), BODY_RGBA)
 
-    inner_x = hx - WALL - 0.004
-    inner_y = hy - WALL / 2 - 0.004
-    half_h = DRAWER_H / 2 - 0.004
+    inner_x, inner_y, half_h = INNER_X, INNER_Y, INNER_HALF_H
     for i, placement in enumerate(PLACEMENTS):
         link = builder.create_link_builder(root)
         link.set_name(f"{name}_drawer_{placement}")
@@ -108,3 +116,22 @@ def handle_world_pose(cabinet, index: int) -> tuple[np.ndarray, np.ndarray]:
     front_y = -DEPTH / 2 + WALL / 2
     cab_q = cabinet.pose.q[0].cpu().numpy().astype(np.float64)
     return p + _rotate(cab_q, [0.0, front_y - HANDLE_OUT, 0.0]), pull_direction(cabinet)
+
+
+def drawer_link(cabinet, index: int):
+    return cabinet.links_map[f"{cabinet.name}_drawer_{PLACEMENTS[index]}"]
+
+
+def to_drawer_frame(cabinet, index: int, point) -> np.ndarray:
+    """A world point in drawer ``index``'s link frame (origin at the drawer's centre)."""
+    link = drawer_link(cabinet, index)
+    p = link.pose.p[0].cpu().numpy().astype(np.float64)
+    w, x, y, z = link.pose.q[0].cpu().numpy().astype(np.float64)
+    return _rotate((w, -x, -y, -z), np.asarray(point, dtype=np.float64) - p)
+
+
+def drawer_to_world(cabinet, index: int, local) -> np.ndarray:
+    link = drawer_link(cabinet, index)
+    p = link.pose.p[0].cpu().numpy().astype(np.float64)
+    q = link.pose.q[0].cpu().numpy().astype(np.float64)
+    return p + _rotate(q, local)

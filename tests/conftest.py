@@ -11,4 +11,10 @@ def simulator():
     from imanip.doctor import ensure_simulator
 
     ensure_simulator()
-    return True
+    # SAPIEN drops its render context with the last rendering environment, and the next
+    # one pays ~10 s to build it again: hold one for the whole test session.
+    import sapien
+
+    keep_alive = sapien.render.RenderSystem()
+    yield True
+    del keep_alive

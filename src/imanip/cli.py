@@ -31,6 +31,115 @@ def _cmd_smoke(args) -> int:
     return 0 if result["success"] else 1
 
 
+def _cmd_skills(args) -> int:
+    from .suite_info import describe_skills
+
+    rows = describe_skills(measure_seeds=args.measure)
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        for r in rows:
+            print(
+                f"{r['name']:<18} {r['variation_type']:<16} {r['variation_count']:>3}  "
+                f"{r['horizon']:<7} {r['mean_keyframes'] if r['mean_keyframes'] is not None else '-':>5}  "
+                f"{r['instruction_templates'][0]}"
+            )
+    return 0
+
+
+def _cmd_record(args) -> int:
+    from tqdm import tqdm
+
+    from .data.dataset import KeyframeDataset
+    from .data.recording import record_skill
+    from .doctor import SimulatorUnavailable
+
+    bar = tqdm(total=args.episodes, desc=f"record {args.skill}", unit="demo", file=sys.stderr)
+
+    def progress(ok, attempted):
+        bar.n = ok
+        bar.set_postfix(attempted=attempted)
+        bar.refresh()
+
+    try:
+        samples, meta, stats = record_skill(
+            args.skill, args.episodes, seed=args.seed, augment_every=args.augment_every, progress=progress
+        )
+    except SimulatorUnavailable as exc:
+        print(f"imanip record: {exc}", file=sys.stderr)
+        return 2
+    except (KeyError, ValueError, RuntimeError) as exc:
+        print(f"imanip record: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 1
+    finally:
+        bar.close()
+    KeyframeDataset(samples, meta).save(args.out)
+    out = stats.summary()
+    out.update(samples=len(samples), out=str(args.out), waypoint_agreement=meta["waypoint_agreement"])
+    print(json.dumps(out))
+    return 0
+
+
+def _cmd_train(args) -> int:
+    from .training.single import train_policy
+
+    try:
+        result = train_policy(
+            data=args.data, out=args.out, config=args.config, steps=args.steps, batch_size=args.batch_size,
+            lr=args.lr, seed=args.seed, resume=args.resume, augment=not args.no_augment,
+        )
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"imanip train: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(result))
+    return 0
+
+
+def _cmd_eval(args) -> int:
+    from tqdm import tqdm
+
+    from .doctor import SimulatorUnavailable
+    from .evaluation import evaluate_skills
+    from .training.checkpoint import load_policy
+
+    try:
+        module, ckpt = load_policy(args.checkpoint)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"imanip eval: {exc}", file=sys.stderr)
+        return 1
+    skills = [s.strip() for s in args.skills.split(",")] if args.skills else list(ckpt.get("skills", []))
+    if not skills:
+        print("imanip eval: no --skills given and the checkpoint names none", file=sys.stderr)
+        return 1
+    bar = tqdm(total=len(skills) * args.episodes, desc="eval", unit="ep", file=sys.stderr)
+
+    def progress(skill, done, ok):
+        bar.update(1)
+        bar.set_postfix(skill=skill, ok=ok)
+
+    try:
+        results = evaluate_skills(
+            module, skills, args.episodes, max_keyframes=args.max_keyframes, video_dir=args.video, progress=progress
+        )
+    except SimulatorUnavailable as exc:
+        print(f"imanip eval: {exc}", file=sys.stderr)
+        return 2
+    except KeyError as exc:
+        print(f"imanip eval: {exc.args[0]}", file=sys.stderr)
+        return 1
+    finally:
+        bar.close()
+    if args.json:
+        print(json.dumps(results))
+    else:
+        print(f"{'skill':<18} {'success':>8} {'episodes':>9}")
+        for skill, r in results.items():
+            print(f"{skill:<18} {r['success']:>8.2f} {r['episodes']:>9}")
+        mean = sum(r["success"] for r in results.values()) / len(results)
+        print(f"{'mean':<18} {mean:>8.2f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="imanip", description="Skill-incremental learning for robotic manipulation")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -44,6 +153,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="folder for the rendered frames (PNG)")
     p.set_defaults(func=_cmd_smoke)
+
+    p = sub.add_parser("skills", help="list the skill suite")
+    p.add_argument("--json", action="store_true", help="print a JSON list")
+    p.add_argument(
+        "--measure", type=int, default=3, metavar="SEEDS",
+        help="expert episodes per skill to measure mean keyframes (0: skip, report the declared horizon)",
+    )
+    p.set_defaults(func=_cmd_skills)
+
+    p = sub.add_parser("record", help="record expert demonstrations of a skill as keyframe samples")
+    p.add_argument("--skill", required=True, help="skill name (see `imanip skills`)")
+    p.add_argument("--episodes", type=int, required=True, help="successful demos to keep")
+    p.add_argument("--out", required=True, help="dataset folder to write")
+    p.add_argument("--seed", type=int, default=0, help="first seed; later attempts use the next seeds")
+    p.add_argument("--augment-every", type=int, default=10, help="demo-augmentation stride in frames (0: off)")
+    p.set_defaults(func=_cmd_record)
+
+    p = sub.add_parser("train", help="train the voxel policy on recorded datasets (multi-task, one stage)")
+    p.add_argument("--data", nargs="+", required=True, help="dataset folders written by `imanip record`")
+    p.add_argument("--out", required=True, help="run folder (policy.pt, trainer.pt, logs)")
+    p.add_argument("--config", choices=["cpu", "paper"], default="cpu")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-augment", action="store_true")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/trainer.pt")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("eval", help="roll a policy checkpoint out in the simulator")
+    p.add_argument("checkpoint")
+    p.add_argument("--skills", default=None, help="comma-separated skill names (default: the checkpoint's)")
+    p.add_argument("--episodes", type=int, default=25)
+    p.add_argument("--max-keyframes", type=int, default=25)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--video", default=None, help="folder for per-episode videos")
+    p.set_defaults(func=_cmd_eval)
     return parser
 
 

@@ -1,0 +1,206 @@
+"""Training-step throughput of the voxel policy on synthetic keyframes; prints one JSON object.
+
+    python benchmarks/train_step.py            # cpu at batch 1 and 4, voxeliser, paper (guarded)
+    python benchmarks/train_step.py --no-paper
+
+One step = voxelise a 16k-point cloud per sample (one 128x128 camera), forward,
+the four cross-entropy losses, backward, Adam. ``paper`` runs in a child process under
+``--paper-timeout``; it uses a token-embedding stand-in of CLIP's shape (77 x 512),
+since CLIP weights are not shipped. Timings on a shared machine vary with its load
+(two busy threads elsewhere can cut throughput tenfold): each rate is reported as the
+median and the best of several windows, with the load average before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+
+import torch
+from tensordict import TensorDict
+
+from imanip.models import PolicyConfig, TokenEmbeddingLanguageEncoder, VoxelPolicy, VoxelPolicyModule, Voxelizer
+from imanip.objectives import KeyframeActionLoss, SE3Augmentation
+
+POINTS = 128 * 128
+
+
+def synthetic_batch(cfg: PolicyConfig, batch: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    lo, hi = torch.tensor(cfg.scene_bounds[:3]), torch.tensor(cfg.scene_bounds[3:])
+    points = lo + torch.rand(batch, POINTS, 3, generator=g) * (hi - lo)
+    v = cfg.voxel_size
+    return TensorDict(
+        {
+            "obs": {
+                "points": points,
+                "colors": torch.randint(0, 256, (batch, POINTS, 3), dtype=torch.uint8, generator=g),
+                "low_dim": torch.rand(batch, cfg.proprio_dim, generator=g),
+            },
+            "instruction": ["pick up the red cube and put it in the drawer"] * batch,
+            "action": {
+                "trans_idx": torch.randint(0, v, (batch, 3), generator=g),
+                "rot_idx": torch.randint(0, cfg.rotation_bins, (batch, 3), generator=g),
+                "grip": torch.randint(0, 2, (batch,), generator=g),
+                "collision": torch.randint(0, 2, (batch,), generator=g),
+            },
+        },
+        batch_size=[batch],
+    )
+
+
+def make_adam(params):
+    try:
+        return torch.optim.Adam(params, lr=3e-4, fused=True), "adam(fused)"
+    except (RuntimeError, TypeError):
+        return torch.optim.Adam(params, lr=3e-4), "adam"
+
+
+def make_trainer(policy: VoxelPolicy):
+    loss = KeyframeActionLoss(VoxelPolicyModule(policy))
+    opt, name = make_adam(policy.parameters())
+
+    def step(td):
+        out = loss(td)
+        total = out["loss_trans"] + out["loss_rot"] + out["loss_grip"] + out["loss_collision"]
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        opt.step()
+
+    return step, name
+
+
+def steps_per_second(step, td, warmup: int, seconds: float, windows: int = 5) -> dict:
+    """Median and best of ``windows`` timed windows: on a shared machine the best window
+    is the closest to the uncontended rate, the median to what a run sees."""
+    for _ in range(warmup):
+        step(td)
+    rates = []
+    for _ in range(windows):
+        n, start = 0, time.perf_counter()
+        while True:
+            step(td)
+            n += 1
+            elapsed = time.perf_counter() - start
+            if elapsed >= seconds / windows and n >= 3:
+                break
+        rates.append(n / elapsed)
+    rates.sort()
+    return {"median": round(rates[len(rates) // 2], 2), "best": round(rates[-1], 2)}
+
+
+def time_ms(fn, repeats: int) -> float:
+    fn()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - start) / repeats * 1e3
+
+
+def bench_cpu(seconds: float) -> dict:
+    torch.manual_seed(0)
+    cfg = PolicyConfig.cpu()
+    policy = VoxelPolicy(cfg).train()
+    step, opt_name = make_trainer(policy)
+    out = {
+        "config": "cpu",
+        "autocast": cfg.autocast,
+        "optimizer": opt_name,
+        "params": sum(p.numel() for p in policy.parameters()),
+        "points_per_sample": POINTS,
+    }
+    for b in (1, 4):
+        out[f"steps_per_s_b{b}"] = steps_per_second(step, synthetic_batch(cfg, b), 3, seconds)
+    aug = SE3Augmentation(cfg.scene_bounds, cfg.voxel_size)
+    td = synthetic_batch(cfg, 1)
+    td["action", "position"] = torch.zeros(1, 3) + torch.tensor(cfg.scene_bounds[:3]) + 0.3
+    td["action", "quaternion"] = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+    out["augmentation_ms_b1"] = round(time_ms(lambda: aug(td), 20), 3)
+    return out
+
+
+def bench_voxelizer() -> dict:
+    out = {}
+    for v in (32, 100):
+        cfg = PolicyConfig.cpu()
+        vox = Voxelizer(cfg.scene_bounds, v)
+        td = synthetic_batch(cfg, 1)
+        pts, cols = td["obs", "points"], td["obs", "colors"]
+        out[str(v)] = round(time_ms(lambda: vox(pts, cols), 20 if v == 32 else 5), 3)
+    return out
+
+
+def paper_child() -> None:
+    """One (then, if quick enough, a second) paper-size step; prints JSON."""
+    torch.manual_seed(0)
+    cfg = PolicyConfig.paper()
+    policy = VoxelPolicy(cfg, language_encoder=TokenEmbeddingLanguageEncoder(512, 77)).train()
+    step, opt_name = make_trainer(policy)
+    td = synthetic_batch(cfg, 1)
+    start = time.perf_counter()
+    step(td)
+    first = time.perf_counter() - start
+    result = {"first_step_s": round(first, 2), "optimizer": opt_name, "autocast": cfg.autocast}
+    result["params"] = sum(p.numel() for p in policy.parameters())
+    print(json.dumps(result), flush=True)  # in case the second step runs out of time
+    start = time.perf_counter()
+    step(td)
+    result["step_s"] = round(time.perf_counter() - start, 2)
+    result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    print(json.dumps(result), flush=True)
+
+
+def bench_paper(timeout: float) -> dict:
+    info = {
+        "config": "paper",
+        "batch": 1,
+        "language": "token-embedding stand-in of CLIP's shape (77 x 512)",
+        "timeout_s": timeout,
+    }
+    try:
+        proc = subprocess.run(
+            [sys.executable, __file__, "--paper-child"], capture_output=True, text=True, timeout=timeout
+        )
+        stdout, status = proc.stdout, "ok" if proc.returncode == 0 else f"exit {proc.returncode}"
+        if proc.returncode != 0:
+            info["stderr_tail"] = proc.stderr[-400:]
+    except subprocess.TimeoutExpired as err:
+        stdout = err.stdout.decode() if isinstance(err.stdout, bytes) else (err.stdout or "")
+        status = "timeout"
+    lines = [line for line in stdout.splitlines() if line.startswith("{")]
+    if lines:
+        info.update(json.loads(lines[-1]))
+    info["status"] = status
+    return info
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--paper", dest="paper", action="store_true", default=True, help="time the paper size (default)")
+    parser.add_argument("--no-paper", dest="paper", action="store_false")
+    parser.add_argument("--paper-timeout", type=float, default=300.0, help="seconds allowed for the paper child")
+    parser.add_argument("--seconds", type=float, default=10.0, help="timed seconds per cpu measurement")
+    parser.add_argument("--paper-child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.paper_child:
+        paper_child()
+        return
+    result = {"torch": torch.__version__, "threads": torch.get_num_threads(), "load_avg_1m_start": os.getloadavg()[0]}
+    result["cpu"] = bench_cpu(args.seconds)
+    result["voxelizer_ms_16k_points"] = bench_voxelizer()
+    result["paper"] = bench_paper(args.paper_timeout) if args.paper else {"status": "skipped"}
+    result["peak_rss_mb"] = {
+        "self": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "children": round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, 1),
+    }
+    result["load_avg_1m_end"] = os.getloadavg()[0]
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

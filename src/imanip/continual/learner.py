@@ -1,0 +1,246 @@
+"""The continual learner: a scenario's stages, one after another, resumable.
+
+Per stage: the method's hooks (prompts, W_Q/W_K extension, freezing, the teacher), training
+on the new skills' data mixed with the replay memory, exemplar selection into the memory,
+evaluation of every learned skill, and a checkpoint of the whole run. Training checkpoints
+itself inside a stage, so ``run(resume=True)`` continues from wherever the run stopped and
+reaches the results of an uninterrupted run with the same seed.
+
+Run folder::
+
+    run.pt            completed stages, the model, EWC state, results so far (atomic)
+    memory/           the replay memory after the last completed stage
+    stage_<i>/trainer.pt   the resumable state of the stage in progress
+    results.json      scenario, method, per-stage success and accounting, metrics
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Mapping, Optional
+
+import torch
+
+from ..data.memory import MixedSampler, ReplayMemory
+from ..training.batches import DatasetSampler, to_policy_batch
+from ..training.checkpoint import atomic_save, build_policy, policy_state
+from ..training.trainer import StageTrainer, TrainConfig
+from .hooks import before_stage, count_parameters, make_teacher
+from .methods import Method
+from .metrics import compute_metrics
+from .scenario import Scenario
+
+Evaluator = Callable[[object, list], Mapping[str, float]]
+
+
+@dataclass
+class LearnerConfig:
+    train: TrainConfig = field(default_factory=TrainConfig)
+    #: steps of the base stage (default: ``train.steps``)
+    base_steps: Optional[int] = None
+    policy: str = "cpu"
+    policy_overrides: dict = field(default_factory=dict)
+    seed: int = 0
+    fisher_batches: int = 10
+    stats_batch: int = 8
+    memory_capacity: int = 100_000
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+class ContinualLearner:
+    def __init__(self, scenario: Scenario, method: Method, datasets: Mapping, evaluate: Evaluator,
+                 out: str | Path, config: LearnerConfig = LearnerConfig(), logger=None, log: Callable = print):
+        missing = [s for s in scenario.skills if s not in datasets]
+        if missing:
+            raise ValueError(f"ContinualLearner: no dataset for skills {missing}")
+        self.scenario = scenario
+        self.method = method
+        self.datasets = datasets
+        self.evaluate = evaluate
+        self.out = Path(out)
+        self.config = config
+        self.logger = logger
+        self.log = log
+        self.skill_ids = {s: i for i, s in enumerate(scenario.skills)}
+
+    # -- pieces ---------------------------------------------------------------------------
+    def _new_policy(self):
+        from ..training.single import make_policy
+
+        bounds = self.datasets[self.scenario.skills[0]].meta.get("bounds")
+        module = make_policy(self.config.policy, bounds, self.config.seed)
+        if self.config.policy_overrides:
+            from ..models.config import PolicyConfig
+            from ..models.policy import VoxelPolicy, VoxelPolicyModule
+
+            cfg = replace(module.policy.config, **self.config.policy_overrides)
+            torch.manual_seed(self.config.seed)
+            module = VoxelPolicyModule(VoxelPolicy(cfg))
+        return module
+
+    def _stage_config(self, stage) -> TrainConfig:
+        c = self.config.train
+        steps = self.config.base_steps if (stage.index == 0 and self.config.base_steps is not None) else c.steps
+        return replace(c, steps=steps, seed=self.config.seed * 1000 + stage.index)
+
+    def _sampler(self, stage, memory: ReplayMemory, seed: int):
+        skills = stage.learned if self.method.joint else stage.new
+        new = DatasetSampler([self.datasets[s] for s in skills], seed=seed, skill_ids=[self.skill_ids[s] for s in skills])
+        if self.method.selector and len(memory) and not self.method.joint:
+            return MixedSampler(new, memory, self.method.memory_fraction)
+        return new
+
+    @torch.no_grad()
+    def sample_stats(self, module, skill: str):
+        """Per-sample action loss and policy features over a skill's whole dataset."""
+        from ..data.selectors import SampleStats
+        from ..objectives.action_loss import KeyframeActionLoss
+
+        ds = self.datasets[skill]
+        loss_fn = KeyframeActionLoss(module, reduction="none")
+        cfg = module.policy.config
+        module.eval()
+        losses, feats = [], []
+        n = len(ds)
+        for lo in range(0, n, self.config.stats_batch):
+            rows = ds.data[lo : lo + self.config.stats_batch]
+            rows = rows.exclude("index") if "index" in rows.keys() else rows
+            batch = to_policy_batch(rows, ds.instructions_for(rows.get("episode")), cfg.scene_bounds, cfg.voxel_size)
+            feats.append(module(batch.clone()).get("features").float())
+            out = loss_fn(batch)
+            losses.append(sum(v for k, v in out.items() if k.startswith("loss_")).float())
+        return SampleStats(
+            keyframe_idx=ds.data["keyframe_idx"][:].clone(), episode=ds.data["episode"][:].clone(),
+            loss=torch.cat(losses), features=torch.cat(feats),
+        )
+
+    def _select(self, module, stage, memory: ReplayMemory) -> None:
+        from ..data.selectors import make_selector
+
+        if not self.method.selector or self.method.joint:
+            return
+        selector = make_selector(self.method.selector, per_keyframe=self.method.per_keyframe,
+                                 seed=self.config.seed * 1000 + stage.index)
+        for skill in stage.new:
+            stats = self.sample_stats(module, skill)
+            idx = selector.select(stats)
+            ds = self.datasets[skill]
+            rows = ds.data[idx]
+            memory.add(rows, ds.instructions_for(rows.get("episode")), skill, self.skill_ids[skill])
+
+    # -- state ----------------------------------------------------------------------------
+    def _save_run(self, module, memory, ewc, results, completed: int) -> None:
+        mem_dir = self.out / "memory"
+        memory.save(mem_dir)
+        atomic_save(
+            dict(completed=completed, policy=policy_state(module), ewc=ewc.state() if ewc else None,
+                 results=results, method=asdict(self.method), scenario=self.scenario.spec),
+            self.out / "run.pt",
+        )
+        self._write_results(results)
+
+    def _write_results(self, stages: list) -> dict:
+        doc = dict(
+            scenario=self.scenario.spec, method=self.method.name, seed=self.config.seed,
+            skills=list(self.scenario.skills), stages=stages,
+        )
+        if stages:
+            doc["metrics"] = compute_metrics(stages)
+        atomic_write_text(self.out / "results.json", json.dumps(doc, indent=1))
+        return doc
+
+    # -- the loop -------------------------------------------------------------------------
+    def run(self, resume: bool = False, stop_in_stage: Optional[tuple[int, int]] = None) -> dict:
+        """Run every stage. ``stop_in_stage=(stage, steps)`` stops that stage after ``steps``
+        training steps, as a crash would (for testing resumption)."""
+        from ..objectives.action_loss import KeyframeActionLoss
+        from ..objectives.distillation import DistillationLoss
+        from ..objectives.ewc import EWCPenalty, estimate_fisher
+        from ..objectives.lwf import LwFLoss
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        run_file = self.out / "run.pt"
+        completed, results = 0, []
+        memory = ReplayMemory(self.config.memory_capacity, seed=self.config.seed)
+        module = None
+        ewc = None
+        if run_file.exists():
+            if not resume:
+                raise ValueError(f"{self.out} already holds a run: resume it (--resume) or choose another --out")
+            state = torch.load(run_file, map_location="cpu", weights_only=False)
+            if state["scenario"] != self.scenario.spec or state["method"]["name"] != self.method.name:
+                raise ValueError(
+                    f"{run_file}: holds {state['method']['name']} on {state['scenario']}, "
+                    f"not {self.method.name} on {self.scenario.spec}"
+                )
+            completed, results = state["completed"], state["results"]
+            module = build_policy(state["policy"])
+            if (self.out / "memory").exists():
+                memory = ReplayMemory.load(self.out / "memory")
+            if state.get("ewc"):
+                ewc = EWCPenalty(module, self.method.ewc_weight)
+                ewc.load(state["ewc"])
+            self.log(f"resuming {self.method.name} on {self.scenario.spec}: {completed} stage(s) done")
+        if module is None:
+            module = self._new_policy()
+        if ewc is None and self.method.ewc_weight > 0:
+            ewc = EWCPenalty(module, self.method.ewc_weight)
+
+        for stage in self.scenario.stages[completed:]:
+            t0 = time.perf_counter()
+            teacher = make_teacher(module) if (self.method.needs_teacher and stage.index > 0) else None
+            before_stage(module, self.method, stage)
+            if ewc is not None:
+                ewc.module_ref[0] = module
+            cfg = self._stage_config(stage)
+            losses = [KeyframeActionLoss(module)]
+            if teacher is not None and self.method.distill_weight > 0:
+                losses.append(DistillationLoss(teacher, self.method.distill_weight))
+            if teacher is not None and self.method.lwf_weight > 0:
+                losses.append(LwFLoss(teacher, self.method.lwf_weight))
+            if ewc is not None and ewc.fisher:
+                losses.append(ewc)
+            sampler = self._sampler(stage, memory, cfg.seed)
+            stage_dir = self.out / f"stage_{stage.index}"
+            trainer = StageTrainer(module, losses, sampler, cfg, checkpoint=stage_dir / "trainer.pt",
+                                   logger=self.logger, tag=f"stage{stage.index}")
+            trainable, total = count_parameters(module)
+            self.log(f"stage {stage.index}: new {list(stage.new)}, {trainable}/{total} trainable parameters")
+            stop = stop_in_stage[1] if stop_in_stage and stop_in_stage[0] == stage.index else None
+            result = trainer.fit(resume=True, stop_after=stop)
+            if stop is not None and result.steps < cfg.steps:
+                return dict(stopped_at=(stage.index, result.steps))
+            self._select(module, stage, memory)
+            if ewc is not None:
+                skills = stage.learned if self.method.joint else stage.new
+                draw_sampler = DatasetSampler([self.datasets[s] for s in skills], seed=cfg.seed + 7)
+                c = module.policy.config
+
+                def draw():
+                    rows, texts = draw_sampler.draw(cfg.batch_size)
+                    return to_policy_batch(rows, texts, c.scene_bounds, c.voxel_size)
+
+                ewc.consolidate(estimate_fisher(module, KeyframeActionLoss(module), draw, self.config.fisher_batches))
+            module.eval()
+            success = {k: float(v) for k, v in self.evaluate(module, list(stage.learned)).items()}
+            record = dict(
+                new=list(stage.new), learned=list(stage.learned), success=success,
+                trainable_params=trainable, total_params=total, steps=result.steps,
+                steps_to_plateau=result.steps_to_plateau, final_loss=result.final_loss,
+                seconds=round(time.perf_counter() - t0, 2), memory=memory.counts(),
+            )
+            results.append(record)
+            self._save_run(module, memory, ewc, results, stage.index + 1)
+            shutil.rmtree(stage_dir, ignore_errors=True)
+            self.log(f"stage {stage.index} done: " + ", ".join(f"{k} {v:.2f}" for k, v in success.items()))
+        return self._write_results(results)

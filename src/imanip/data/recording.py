@@ -1,0 +1,242 @@
+"""Record expert demonstrations of a skill as keyframe samples.
+
+Per attempt: reset with a seed, run the scripted expert through the motion executor while
+a :class:`DenseTrajectory` records every control step (no rendering), discover the
+keyframes, then restore the simulator state of each frame that is stored and render the
+front camera there: the frame before each keyframe (the observation the policy acts on),
+plus PerAct's demo-augmentation frames, one every ``augment_every`` frames, each paired
+with the next keyframe's action. Failed demos are counted and dropped, never stored.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from .keyframes import discover_keyframes, merge_static_keyframes
+from .trajectory import DenseTrajectory
+
+
+@dataclass
+class RecordStats:
+    skill: str
+    attempted: int = 0
+    succeeded: int = 0
+    keyframes: list = field(default_factory=list)
+    failures: dict = field(default_factory=dict)  # seed -> reason
+    seconds: float = 0.0
+    waypoint_agreement: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        return dict(
+            skill=self.skill,
+            attempted=self.attempted,
+            succeeded=self.succeeded,
+            keyframes_mean=float(np.mean(self.keyframes)) if self.keyframes else 0.0,
+            seconds=round(self.seconds, 2),
+            failed_seeds=self.failures,
+        )
+
+
+def run_expert_dense(env, seed: int, variation: Optional[int] = None):
+    """One expert episode with dense recording; returns (success, trajectory, reason)."""
+    from tensordict import TensorDict as TD
+
+    data = {"seed": torch.tensor(seed)}
+    if variation is not None:
+        data["variation"] = torch.tensor(variation)
+    env.reset(TD(data, []))
+    base, executor = env.base, env.executor
+    traj = DenseTrajectory()
+    current = {"ignore": True}
+    traj.record(base, executor.gripper_command > 0, True)
+
+    def on_step(_info):
+        traj.record(base, executor.gripper_command > 0, current["ignore"])
+
+    executor.on_step = on_step
+    reason = ""
+    try:
+        for wp in base.expert():
+            current["ignore"] = bool(wp.ignore_collision)
+            result = executor.move_to(wp.position, wp.quaternion, wp.gripper_open, wp.ignore_collision)
+            traj.waypoint_ends.append(len(traj) - 1)
+            if result.status.startswith(("unreachable", "plan_failed")):
+                reason = result.status
+                break
+    finally:
+        executor.on_step = None
+    success = bool(base.evaluate()["success"].reshape(-1)[0])
+    if not success and not reason:
+        reason = "task not solved"
+    return success, traj, reason
+
+
+# PerAct's stop tolerance is 0.1 rad/s for RLBench's planner; ours decelerates more gently
+# at the end of a path and would "stop" a centimetre or two short of the pose at 0.1.
+STOPPING_DELTA = 0.05
+
+
+def keyframes_of(traj: DenseTrajectory, n_arm: int = 7, delta: float = STOPPING_DELTA) -> list[int]:
+    a = traj.arrays()
+    keys = discover_keyframes(a["gripper_open"], a["qvel"][:, :n_arm], delta=delta)
+    return merge_static_keyframes(keys, a["tcp_position"], a["tcp_quaternion"], a["gripper_open"])
+
+
+def sample_frames(keyframes: list[int], augment_every: int) -> list[tuple[int, int]]:
+    """(observation frame, index of the keyframe it should reach next) pairs."""
+    pairs = []
+    start = 0
+    for j, k in enumerate(keyframes):
+        frames = [start]
+        if augment_every > 0:
+            frames += list(range(start + augment_every, k, augment_every))
+        pairs += [(f, j) for f in frames]
+        start = k
+    return pairs
+
+
+def build_samples(env, traj: DenseTrajectory, keyframes: list[int], episode: int, augment_every: int,
+                  bounds, voxel_size: int, max_keyframes: int) -> TensorDict:
+    from ..models.rotation import quaternion_to_bins
+    from ..models.voxelizer import point_to_voxel_index
+
+    a = traj.arrays()
+    base = env.base
+    rows = []
+    for frame, j in sample_frames(keyframes, augment_every):
+        k = keyframes[j]
+        base.set_state(traj.sim_state[frame][None])
+        cam = env.render_camera()
+        qpos = a["qpos"][frame]
+        # The observation at `frame` has seen j keyframes pass, as the env's timestep counts them.
+        timestep = 1.0 - 2.0 * min(j, max_keyframes) / max(max_keyframes, 1)
+        low_dim = np.array(
+            [float(a["gripper_open"][frame]), qpos[-2], qpos[-1], *a["tcp_position"][frame], timestep],
+            dtype=np.float32,
+        )
+        pos = torch.as_tensor(a["tcp_position"][k], dtype=torch.float32)
+        quat = torch.as_tensor(a["tcp_quaternion"][k], dtype=torch.float32)
+        rows.append(
+            TensorDict(
+                {
+                    "obs": TensorDict(
+                        {
+                            "rgb": cam["rgb"],
+                            "depth": cam["depth"],
+                            "intrinsics": cam["intrinsics"],
+                            "extrinsics": cam["extrinsics"],
+                            "low_dim": torch.from_numpy(low_dim),
+                        },
+                        [],
+                    ),
+                    "action": TensorDict(
+                        {
+                            "position": pos,
+                            "quaternion": quat,
+                            "trans_idx": point_to_voxel_index(pos[None], bounds, voxel_size)[0].long(),
+                            "rot_idx": quaternion_to_bins(quat[None])[0].long(),
+                            "grip": torch.tensor(int(a["gripper_open"][k]), dtype=torch.long),
+                            "collision": torch.tensor(int(a["ignore_collision"][k]), dtype=torch.long),
+                        },
+                        [],
+                    ),
+                    "episode": torch.tensor(episode, dtype=torch.long),
+                    "keyframe_idx": torch.tensor(j, dtype=torch.long),
+                    "frame": torch.tensor(frame, dtype=torch.long),
+                    "is_keyframe_obs": torch.tensor(frame == 0 or frame in keyframes),
+                    "variation": torch.tensor(int(base.variation), dtype=torch.long),
+                },
+                [],
+            )
+        )
+    return torch.stack(rows)
+
+
+def record_skill(
+    skill: str,
+    episodes: int,
+    seed: int = 0,
+    augment_every: int = 10,
+    voxel_size: int = 100,
+    max_attempts: Optional[int] = None,
+    env_kwargs: Optional[dict] = None,
+    progress: Optional[Callable[[int, int], None]] = None,
+):
+    """Record ``episodes`` successful demos; returns (samples TensorDict, meta, stats)."""
+    import imanip_envs
+
+    from ..envs.maniskill_env import ManiSkillEnv
+
+    if episodes <= 0:
+        raise ValueError(f"record: --episodes must be positive, got {episodes}")
+    env_id = imanip_envs.env_id(skill)
+    skill_name = imanip_envs.SKILLS[skill].skill_name if skill in imanip_envs.SKILLS else skill
+    env = ManiSkillEnv(env_id, obs_mode="state", action_mode="keyframe", **(env_kwargs or {}))
+    bounds = env.bounds.as_tuple()
+    stats = RecordStats(skill=skill_name)
+    max_attempts = max_attempts or max(3 * episodes, episodes + 10)
+    chunks, seeds, instructions, episode_keyframes = [], [], [], []
+    t0 = time.perf_counter()
+    s = seed
+    while stats.succeeded < episodes and stats.attempted < max_attempts:
+        stats.attempted += 1
+        ok, traj, reason = run_expert_dense(env, s)
+        if ok:
+            keys = keyframes_of(traj, env.executor.n_arm)
+            td = build_samples(env, traj, keys, stats.succeeded, augment_every, bounds, voxel_size, env.max_keyframes)
+            chunks.append(td)
+            seeds.append(s)
+            instructions.append(env.base.instruction)
+            episode_keyframes.append(keys)
+            stats.keyframes.append(len(keys))
+            stats.waypoint_agreement.append(_agreement(keys, traj.waypoint_ends))
+            stats.succeeded += 1
+        else:
+            stats.failures[s] = reason
+        if progress is not None:
+            progress(stats.succeeded, stats.attempted)
+        s += 1
+    stats.seconds = time.perf_counter() - t0
+    if stats.succeeded < episodes:
+        env.close()
+        raise RuntimeError(
+            f"record {skill_name}: only {stats.succeeded} of {episodes} demos succeeded in {stats.attempted} attempts "
+            f"(failures: {stats.failures})"
+        )
+    samples = torch.cat(chunks)
+    meta = dict(
+        skill=skill_name,
+        env_id=env_id,
+        episodes=stats.succeeded,
+        seeds=seeds,
+        instructions=instructions,
+        keyframes=episode_keyframes,
+        augment_every=augment_every,
+        voxel_size=voxel_size,
+        bounds=list(bounds),
+        camera=dict(
+            eye=list(env.camera.eye), target=list(env.camera.target), width=env.camera.width,
+            height=env.camera.height, fov=env.camera.fov, near=env.camera.near, far=env.camera.far,
+        ),
+        attempted=stats.attempted,
+        failed_seeds={str(k): v for k, v in stats.failures.items()},
+        waypoint_agreement=float(np.mean(stats.waypoint_agreement)),
+        max_keyframes=env.max_keyframes,
+    )
+    env.close()
+    return samples, meta, stats
+
+
+def _agreement(keyframes: list[int], waypoint_ends: list[int], tol: int = 12) -> float:
+    """Fraction of expert waypoints matched by a discovered keyframe within ``tol`` frames."""
+    if not waypoint_ends:
+        return 1.0
+    keys = np.asarray(keyframes)
+    hits = sum(bool(len(keys)) and np.min(np.abs(keys - w)) <= tol for w in waypoint_ends)
+    return hits / len(waypoint_ends)

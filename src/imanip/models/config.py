@@ -1,0 +1,157 @@
+"""The policy's configuration, with the two named sizes the project uses.
+
+Both sizes keep every structural part (UNet voxel encoder, patch tokens, language,
+proprio, latents with extendable self-attention, prompts, latent decoder, the four
+heads); they differ only in sizes and in the language encoder.
+
+* :meth:`PolicyConfig.paper` - the iManip / PerAct size: a 100^3 grid, 5^3 patches
+  (8000 tokens), 2048 x 512 latents, depth 6, 8 x 64 latent heads, 1 x 64 cross head,
+  CLIP RN50 language tokens (77 x 512). The input tokens are 128 wide (PerAct's
+  ``im_channels * 2``); 512 is the width of the CLIP tokens they are projected from.
+* :meth:`PolicyConfig.cpu` - the size that trains on two CPU cores: a 32^3 grid, 4^3
+  patches (512 tokens), 128 x 128 latents, depth 6, 4 x 32 latent heads, the offline
+  token-embedding language encoder, bf16 autocast.
+
+Use ``dataclasses.replace(cfg, ...)`` for variants (the scene bounds, above all).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+LANGUAGE_ENCODERS = ("token_embedding", "sentence_transformer", "clip")
+AUTOCAST_DTYPES = (None, "bfloat16", "float16")
+
+# The environment's default workspace (imanip.envs.SceneBounds): a 0.64 m box over the
+# ManiSkill table top, so a 32^3 grid has 2 cm voxels.
+DEFAULT_SCENE_BOUNDS = (-0.32, -0.32, -0.01, 0.32, 0.32, 0.63)
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    # scene and grid
+    scene_bounds: Tuple[float, float, float, float, float, float] = DEFAULT_SCENE_BOUNDS
+    voxel_size: int = 32
+    patch_size: int = 4
+    # voxel encoder (UNet): widths per level, and its output width at full resolution
+    unet_channels: Tuple[int, ...] = (16, 32)
+    voxel_feat_dim: int = 16
+    # input tokens
+    token_dim: int = 64
+    proprio_dim: int = 4
+    proprio_hidden: int = 64
+    # language
+    language: str = "token_embedding"
+    lang_dim: int = 64  # token-embedding width; the frozen encoders bring their own
+    lang_max_length: int = 16
+    lang_vocab_size: int = 4096
+    clip_weights: Optional[str] = None
+    clip_model: str = "RN50"
+    sentence_transformer_path: Optional[str] = None
+    # latents
+    num_latents: int = 128
+    latent_dim: int = 128
+    depth: int = 6
+    latent_heads: int = 4
+    latent_dim_head: int = 32
+    cross_heads: int = 1
+    cross_dim_head: int = 32
+    ff_mult: int = 4
+    # dropout (PerAct's)
+    input_dropout: float = 0.1
+    attn_dropout: float = 0.1
+    decoder_dropout: float = 0.0
+    # decoder
+    decoder_up_dim: int = 16
+    decoder_dim: int = 16
+    head_hidden: int = 128
+    rotation_resolution: float = 5.0
+    # iManip growth defaults
+    prompt_length: int = 16
+    extension_dim: int = 8
+    # numerics
+    autocast: Optional[str] = "bfloat16"
+
+    def __post_init__(self):
+        from .voxelizer import bounds_tuple
+
+        # Accept any box (a list, a tensor, the environment's SceneBounds); store floats.
+        object.__setattr__(self, "scene_bounds", bounds_tuple(self.scene_bounds))
+        object.__setattr__(self, "unet_channels", tuple(int(c) for c in self.unet_channels))
+
+    # -- named sizes ----------------------------------------------------------------
+    @classmethod
+    def cpu(cls, **overrides) -> "PolicyConfig":
+        return dataclasses.replace(cls(), **overrides)
+
+    @classmethod
+    def paper(cls, **overrides) -> "PolicyConfig":
+        base = cls(
+            voxel_size=100,
+            patch_size=5,
+            unet_channels=(16, 32, 64),
+            voxel_feat_dim=128,
+            token_dim=128,
+            proprio_hidden=128,
+            language="clip",
+            lang_dim=512,
+            lang_max_length=77,
+            num_latents=2048,
+            latent_dim=512,
+            depth=6,
+            latent_heads=8,
+            latent_dim_head=64,
+            cross_heads=1,
+            cross_dim_head=64,
+            decoder_up_dim=64,
+            decoder_dim=64,
+            head_hidden=256,
+        )
+        return dataclasses.replace(base, **overrides)
+
+    # -- derived ---------------------------------------------------------------------
+    @property
+    def grid_patches(self) -> int:
+        return self.voxel_size // self.patch_size
+
+    @property
+    def num_patches(self) -> int:
+        return self.grid_patches**3
+
+    @property
+    def rotation_bins(self) -> int:
+        from .rotation import num_rotation_bins
+
+        return num_rotation_bins(self.rotation_resolution)
+
+    def validate(self) -> "PolicyConfig":
+        def fail(msg: str):
+            raise ValueError(f"PolicyConfig: {msg}")
+
+        if len(self.scene_bounds) != 6:
+            fail(f"scene_bounds needs 6 values, got {len(self.scene_bounds)}")
+        lo, hi = self.scene_bounds[:3], self.scene_bounds[3:]
+        if not all(h > l for l, h in zip(lo, hi)):
+            fail(f"scene_bounds: each max must exceed its min, got {self.scene_bounds}")
+        if self.voxel_size < 1 or self.patch_size < 1 or self.voxel_size % self.patch_size:
+            fail(f"voxel_size ({self.voxel_size}) must be a positive multiple of patch_size ({self.patch_size})")
+        if self.language not in LANGUAGE_ENCODERS:
+            fail(f"language must be one of {LANGUAGE_ENCODERS}, got {self.language!r}")
+        if self.autocast not in AUTOCAST_DTYPES:
+            fail(f"autocast must be one of {AUTOCAST_DTYPES}, got {self.autocast!r}")
+        if self.extension_dim % self.latent_heads:
+            fail(f"extension_dim ({self.extension_dim}) must be divisible by latent_heads ({self.latent_heads})")
+        for name in (
+            "token_dim", "proprio_dim", "lang_dim", "lang_max_length", "num_latents", "latent_dim", "depth",
+            "latent_heads", "latent_dim_head", "cross_heads", "cross_dim_head", "voxel_feat_dim",
+            "decoder_up_dim", "decoder_dim", "head_hidden", "prompt_length",
+        ):  # fmt: skip
+            value = getattr(self, name)
+            if int(value) != value or value < 1:
+                fail(f"{name} must be a positive int, got {value!r}")
+        if not self.unet_channels:
+            fail("unet_channels must name at least one level")
+        self.rotation_bins  # raises for a resolution that does not divide 360
+        return self

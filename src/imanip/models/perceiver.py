@@ -1,0 +1,231 @@
+"""The Extendable PerceiverIO of iManip.
+
+Inputs are one sequence ``X = [X_voxel, X_language, X_proprio]`` plus the action prompts
+of every skill learned so far. A small set of latents cross-attends to the inputs, is
+refined by ``depth`` self-attention blocks whose W_Q and W_K can grow
+(:meth:`ExtendablePerceiverIO.extend`, see :mod:`imanip.models.attention`), and the
+voxel tokens finally cross-attend back to the latents (the latent decoder), giving one
+output token per voxel patch.
+
+Action prompts (:meth:`ExtendablePerceiverIO.add_prompts`): ``prompt_length`` learned
+tokens per skill, held in a ``ParameterDict`` keyed by skill name. All prompts take
+part for every sample, whatever its skill, as the paper concatenates old and new
+prompts. They are read by the same input cross-attention (same W_Q, W_K, W_V, same
+output projection), but each skill's prompt has its own softmax and a learned gate
+``tanh(g_s)``, ``g_s = 0`` at first, on what it adds:
+
+    attn_out = softmax(q K_in^T) V_in + sum_s tanh(g_s) softmax(q K_s^T) V_s
+
+Why not one joint softmax over inputs and prompts: any prompt with non-zero attention
+weight would renormalise the weights of the old inputs, so outputs could not stay
+unchanged when a skill is added, and zero weight (a -inf logit) would never learn. The
+gate makes adding prompts leave outputs bit-identical while the gate itself gets a
+gradient from the first step (the prompts follow once it is non-zero).
+"""
+
+from __future__ import annotations
+
+from typing import Dict, List, Optional, Sequence
+
+import torch
+from torch import Tensor, nn
+
+from .attention import Attention, FeedForward, merge_heads, split_heads
+
+
+def validate_skill_name(name) -> str:
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"skill name: expected a non-empty str, got {name!r}")
+    if "." in name:
+        raise ValueError(f"skill name {name!r}: '.' is not allowed (it separates parameter names)")
+    return name
+
+
+class LatentBlock(nn.Module):
+    """Pre-norm self-attention (extendable Q/K) and feed-forward, both residual."""
+
+    def __init__(self, dim: int, heads: int, dim_head: int, dropout: float, ff_mult: int):
+        super().__init__()
+        self.attn_norm = nn.LayerNorm(dim)
+        self.attn = Attention(dim, heads=heads, dim_head=dim_head, dropout=dropout, extendable=True)
+        self.ff_norm = nn.LayerNorm(dim)
+        self.ff = FeedForward(dim, mult=ff_mult)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x + self.attn(self.attn_norm(x))
+        return x + self.ff(self.ff_norm(x))
+
+
+class ExtendablePerceiverIO(nn.Module):
+    """Voxel patch tokens + language + proprio (+ prompts) -> one output token per patch.
+
+    Args:
+        num_patches: voxel tokens per sample (``(V / patch)^3``).
+        token_dim: width of the input tokens (voxel, proprio, projected language).
+        lang_dim, lang_max_length: width and length of the language encoder's output.
+        num_latents, latent_dim: the latent array.
+        depth, latent_heads, latent_dim_head: the latent self-attention stack.
+        cross_heads, cross_dim_head: the input and output cross-attentions.
+        ff_mult: feed-forward expansion.
+        input_dropout, attn_dropout, decoder_dropout: attention-weight dropout of the
+            input cross-attention, the latent blocks and the latent decoder (PerAct:
+            0.1, 0.1, 0.0).
+    """
+
+    TYPE_VOXEL, TYPE_LANGUAGE, TYPE_PROPRIO, TYPE_PROMPT = range(4)
+
+    def __init__(
+        self,
+        *,
+        num_patches: int,
+        token_dim: int,
+        lang_dim: int,
+        lang_max_length: int,
+        num_latents: int,
+        latent_dim: int,
+        depth: int,
+        latent_heads: int,
+        latent_dim_head: int,
+        cross_heads: int,
+        cross_dim_head: int,
+        ff_mult: int = 4,
+        input_dropout: float = 0.1,
+        attn_dropout: float = 0.1,
+        decoder_dropout: float = 0.0,
+    ):
+        super().__init__()
+        self.num_patches = num_patches
+        self.token_dim = token_dim
+        self.lang_dim = lang_dim
+        self.lang_max_length = lang_max_length
+        self.voxel_pos = nn.Parameter(torch.randn(num_patches, token_dim) * 0.02)
+        self.lang_proj = nn.Linear(lang_dim, token_dim)
+        self.lang_pos = nn.Parameter(torch.randn(lang_max_length, token_dim) * 0.02)
+        self.type_embed = nn.Parameter(torch.randn(4, token_dim) * 0.02)
+
+        self.latents = nn.Parameter(torch.randn(num_latents, latent_dim))
+        self.cross_norm_latents = nn.LayerNorm(latent_dim)
+        self.cross_norm_context = nn.LayerNorm(token_dim)
+        self.cross_attn = Attention(latent_dim, token_dim, cross_heads, cross_dim_head, dropout=input_dropout)
+        self.cross_ff_norm = nn.LayerNorm(latent_dim)
+        self.cross_ff = FeedForward(latent_dim, mult=ff_mult)
+
+        self.blocks = nn.ModuleList(
+            LatentBlock(latent_dim, latent_heads, latent_dim_head, attn_dropout, ff_mult) for _ in range(depth)
+        )
+
+        self.decoder_norm_query = nn.LayerNorm(token_dim)
+        self.decoder_norm_latents = nn.LayerNorm(latent_dim)
+        self.decoder_attn = Attention(token_dim, latent_dim, cross_heads, cross_dim_head, dropout=decoder_dropout)
+
+        self.prompts = nn.ParameterDict()
+        self.prompt_gates = nn.ParameterDict()
+
+    # -- growth -------------------------------------------------------------------
+    @property
+    def skills(self) -> List[str]:
+        return list(self.prompts.keys())
+
+    def add_prompts(self, skill_names: Sequence[str], length: int = 16) -> List[nn.Parameter]:
+        """One ``(length, token_dim)`` prompt and one zero gate per new skill."""
+        names = [validate_skill_name(n) for n in ([skill_names] if isinstance(skill_names, str) else skill_names)]
+        if len(set(names)) != len(names):
+            raise ValueError(f"add_prompts: duplicate skill names in {names}")
+        known = [n for n in names if n in self.prompts]
+        if known:
+            raise ValueError(f"add_prompts: skills already have prompts: {known}")
+        if int(length) != length or length < 1:
+            raise ValueError(f"add_prompts: length must be a positive int, got {length!r}")
+        ref = self.type_embed
+        new: List[nn.Parameter] = []
+        for name in names:
+            self.prompts[name] = nn.Parameter(torch.randn(int(length), self.token_dim, device=ref.device) * 0.02)
+            self.prompt_gates[name] = nn.Parameter(torch.zeros((), device=ref.device))
+            new += [self.prompts[name], self.prompt_gates[name]]
+        return new
+
+    def extend(self, d_new: int) -> List[nn.Parameter]:
+        """Append ``d_new`` W_Q/W_K columns in every latent self-attention block."""
+        new: List[nn.Parameter] = []
+        for block in self.blocks:
+            new += block.attn.extend(d_new)
+        return new
+
+    # -- forward ------------------------------------------------------------------
+    def _prompt_term(self, q: Tensor) -> Optional[Tensor]:
+        """Gated per-skill prompt attention for latent queries q (1, h, N, d)."""
+        if not len(self.prompts):
+            return None
+        attn = self.cross_attn
+        by_length: Dict[int, List[str]] = {}
+        for name, prompt in self.prompts.items():
+            by_length.setdefault(int(prompt.shape[0]), []).append(name)
+        total = None
+        for length, names in by_length.items():
+            # Prompts of one length go through together: (S, L, D) -> one softmax per skill.
+            prompts = torch.stack([self.prompts[n] for n in names]) + self.type_embed[self.TYPE_PROMPT]
+            ctx = self.cross_norm_context(prompts).reshape(1, len(names) * length, -1)
+            k, _, v = attn.project_keys_values(ctx)  # (1, h, S*L, d)
+            h, d = k.shape[1], k.shape[-1]
+            logits = torch.matmul(q, k.transpose(-1, -2)) * attn.scale  # (1, h, N, S*L)
+            weights = logits.float().reshape(*logits.shape[:-1], len(names), length).softmax(dim=-1)
+            per_skill = torch.einsum("bhnsl,bhsld->bhnsd", weights.to(v.dtype), v.reshape(1, h, len(names), length, d))
+            gates = torch.tanh(torch.stack([self.prompt_gates[n] for n in names])).to(per_skill.dtype)
+            term = (per_skill * gates[:, None]).sum(dim=-2)
+            total = term if total is None else total + term
+        return total
+
+    def forward(
+        self, voxel_tokens: Tensor, lang_tokens: Tensor, lang_pad_mask: Tensor, proprio_token: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """-> (output tokens (B, num_patches, token_dim), latents (B, num_latents, latent_dim))."""
+        bsz = voxel_tokens.shape[0]
+        if voxel_tokens.shape[1:] != (self.num_patches, self.token_dim):
+            raise ValueError(
+                f"ExtendablePerceiverIO: voxel tokens must be (B, {self.num_patches}, {self.token_dim}), "
+                f"got {tuple(voxel_tokens.shape)}"
+            )
+        if lang_tokens.dim() != 3 or lang_tokens.shape[0] != bsz or lang_tokens.shape[2] != self.lang_dim:
+            raise ValueError(
+                f"ExtendablePerceiverIO: language tokens must be ({bsz}, L, {self.lang_dim}), got {tuple(lang_tokens.shape)}"
+            )
+        if lang_tokens.shape[1] > self.lang_max_length:
+            raise ValueError(
+                f"ExtendablePerceiverIO: at most {self.lang_max_length} language tokens, got {lang_tokens.shape[1]}"
+            )
+        if lang_pad_mask.shape != lang_tokens.shape[:2]:
+            raise ValueError(
+                f"ExtendablePerceiverIO: language pad mask must be {tuple(lang_tokens.shape[:2])}, "
+                f"got {tuple(lang_pad_mask.shape)}"
+            )
+        if proprio_token.shape != (bsz, 1, self.token_dim):
+            raise ValueError(
+                f"ExtendablePerceiverIO: proprio token must be ({bsz}, 1, {self.token_dim}), got {tuple(proprio_token.shape)}"
+            )
+        n_lang = lang_tokens.shape[1]
+        vox = voxel_tokens + self.voxel_pos + self.type_embed[self.TYPE_VOXEL]
+        lang = self.lang_proj(lang_tokens) + self.lang_pos[:n_lang] + self.type_embed[self.TYPE_LANGUAGE]
+        prop = proprio_token + self.type_embed[self.TYPE_PROPRIO]
+        context = self.cross_norm_context(torch.cat([vox, lang, prop], dim=1))
+        pad = torch.cat(
+            [lang_pad_mask.new_zeros(bsz, self.num_patches), lang_pad_mask.bool(), lang_pad_mask.new_zeros(bsz, 1)],
+            dim=1,
+        )
+
+        attn = self.cross_attn
+        # The latents are the same for every sample, so their queries (and the prompt
+        # term, which depends on nothing else) are computed once and broadcast.
+        q = split_heads(attn.to_q(self.cross_norm_latents(self.latents).unsqueeze(0)), attn.heads)
+        k, _, v = attn.project_keys_values(context)
+        out = attn.attend(q.expand(bsz, -1, -1, -1), k, v, key_padding_mask=pad)
+        prompt_term = self._prompt_term(q)
+        if prompt_term is not None:
+            out = out + prompt_term.to(out.dtype)
+        latents = self.latents + attn.to_out(merge_heads(out))
+        latents = latents + self.cross_ff(self.cross_ff_norm(latents))
+
+        for block in self.blocks:
+            latents = block(latents)
+
+        decoded = self.decoder_attn(self.decoder_norm_query(vox), self.decoder_norm_latents(latents))
+        return vox + decoded, latents

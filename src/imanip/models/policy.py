@@ -1,0 +1,383 @@
+"""The voxel policy: point cloud + proprio + instruction -> keyframe action logits.
+
+:class:`VoxelPolicy` is a plain ``nn.Module`` over tensors;
+:class:`VoxelPolicyModule` reads and writes TensorDicts for TorchRL (losses, replay
+buffers, environment rollouts).
+
+Growth, for skill-incremental learning (iManip):
+
+* :meth:`VoxelPolicy.add_prompts` gives new skills their action prompts; every
+  learned prompt is used for every sample (the sample's skill does not select one).
+* :meth:`VoxelPolicy.extend` appends W_Q/W_K columns in the latent self-attention.
+
+Both leave the outputs bit-identical when they happen. They create new parameters:
+build the optimiser after them. :meth:`VoxelPolicy.parameter_groups` partitions the
+parameters so a stage can freeze what the paper freezes::
+
+    policy.add_prompts(["new_skill"]); policy.extend(8)
+    policy.freeze(["encoder", "perceiver", "prompts_old"])  # train prompts, extensions, decoder
+    optimiser = torch.optim.Adam(policy.trainable_parameters(), lr=...)
+
+To reload a grown model, rebuild it from its config, ``replay_growth(growth_log)``,
+then ``load_state_dict``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor, nn
+
+from .config import PolicyConfig
+from .decoder import ActionDecoder
+from .language import (
+    ClipLanguageEncoder,
+    LanguageEncoder,
+    SentenceTransformerLanguageEncoder,
+    TokenEmbeddingLanguageEncoder,
+)
+from .patching import PatchEmbed3d
+from .perceiver import ExtendablePerceiverIO
+from .proprio_encoder import ProprioEncoder
+from .voxel_encoder import VoxelUNet3D
+from .voxelizer import NUM_VOXEL_CHANNELS, Voxelizer
+
+PARAMETER_GROUPS = ("encoder", "perceiver", "perceiver_extensions", "prompts", "prompts_old", "decoder")
+OUTPUT_KEYS = ("trans", "rot", "grip", "collision", "features")
+
+_DTYPES = {"bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+def build_language_encoder(cfg: PolicyConfig) -> LanguageEncoder:
+    if cfg.language == "token_embedding":
+        return TokenEmbeddingLanguageEncoder(cfg.lang_dim, cfg.lang_max_length, cfg.lang_vocab_size)
+    if cfg.language == "sentence_transformer":
+        return SentenceTransformerLanguageEncoder(cfg.sentence_transformer_path, cfg.lang_max_length)
+    if cfg.language == "clip":
+        return ClipLanguageEncoder(cfg.clip_weights, cfg.clip_model)
+    raise ValueError(f"unknown language encoder {cfg.language!r}")
+
+
+def _instructions_list(instructions, batch: int, key="instructions") -> List[str]:
+    if isinstance(instructions, str):
+        return [instructions] * batch
+    if hasattr(instructions, "tolist") and not isinstance(instructions, (list, tuple)):
+        instructions = instructions.tolist()
+    try:
+        out = list(instructions)
+    except TypeError:
+        raise ValueError(f"{key}: expected a str or a sequence of str, got {type(instructions).__name__}") from None
+    if len(out) == 1 and batch > 1:
+        out = out * batch
+    if len(out) != batch:
+        raise ValueError(f"{key}: expected {batch} instructions (one per sample), got {len(out)}")
+    if not all(isinstance(s, str) for s in out):
+        raise ValueError(f"{key}: expected strings, got {[type(s).__name__ for s in out][:4]}")
+    return out
+
+
+class VoxelPolicy(nn.Module):
+    """PerAct-style keyframe policy with iManip's extendable PerceiverIO.
+
+    Args:
+        config: sizes and options (:class:`PolicyConfig`).
+        language_encoder: overrides the encoder ``config.language`` names (e.g. a
+            stand-in of the same width where CLIP weights are unavailable).
+    """
+
+    def __init__(self, config: PolicyConfig, language_encoder: Optional[LanguageEncoder] = None):
+        super().__init__()
+        cfg = config.validate()
+        self.config = cfg
+        self.voxelizer = Voxelizer(cfg.scene_bounds, cfg.voxel_size)
+        self.voxel_encoder = VoxelUNet3D(NUM_VOXEL_CHANNELS, cfg.unet_channels, cfg.voxel_feat_dim)
+        self.language_encoder = language_encoder if language_encoder is not None else build_language_encoder(cfg)
+        self.proprio_encoder = ProprioEncoder(cfg.proprio_dim, cfg.token_dim, cfg.proprio_hidden)
+        self.patchify = PatchEmbed3d(cfg.voxel_feat_dim, cfg.token_dim, cfg.patch_size)
+        self.perceiver = ExtendablePerceiverIO(
+            num_patches=cfg.num_patches,
+            token_dim=cfg.token_dim,
+            lang_dim=self.language_encoder.dim,
+            lang_max_length=self.language_encoder.max_length,
+            num_latents=cfg.num_latents,
+            latent_dim=cfg.latent_dim,
+            depth=cfg.depth,
+            latent_heads=cfg.latent_heads,
+            latent_dim_head=cfg.latent_dim_head,
+            cross_heads=cfg.cross_heads,
+            cross_dim_head=cfg.cross_dim_head,
+            ff_mult=cfg.ff_mult,
+            input_dropout=cfg.input_dropout,
+            attn_dropout=cfg.attn_dropout,
+            decoder_dropout=cfg.decoder_dropout,
+        )
+        self.decoder = ActionDecoder(
+            voxel_size=cfg.voxel_size,
+            patch_size=cfg.patch_size,
+            token_dim=cfg.token_dim,
+            skip_dim=cfg.voxel_feat_dim,
+            up_dim=cfg.decoder_up_dim,
+            dim=cfg.decoder_dim,
+            hidden=cfg.head_hidden,
+            rotation_bins=cfg.rotation_bins,
+        )
+        self._growth: List[dict] = []
+
+    # -- growth -------------------------------------------------------------------------
+    @property
+    def skills(self) -> List[str]:
+        return self.perceiver.skills
+
+    @property
+    def growth_log(self) -> List[dict]:
+        return [dict(event) for event in self._growth]
+
+    def add_prompts(self, skill_names: Sequence[str], length: Optional[int] = None) -> List[nn.Parameter]:
+        names = [skill_names] if isinstance(skill_names, str) else list(skill_names)
+        length = self.config.prompt_length if length is None else int(length)
+        new = self.perceiver.add_prompts(names, length)
+        self._growth.append({"op": "add_prompts", "skills": names, "length": length})
+        return new
+
+    def extend(self, d_new: Optional[int] = None) -> List[nn.Parameter]:
+        d_new = self.config.extension_dim if d_new is None else int(d_new)
+        new = self.perceiver.extend(d_new)
+        self._growth.append({"op": "extend", "d_new": d_new})
+        return new
+
+    def replay_growth(self, log: Iterable[dict]) -> None:
+        """Repeat recorded growth on a fresh model (before ``load_state_dict``)."""
+        for event in log:
+            if event.get("op") == "add_prompts":
+                self.add_prompts(event["skills"], event["length"])
+            elif event.get("op") == "extend":
+                self.extend(event["d_new"])
+            else:
+                raise ValueError(f"replay_growth: unknown event {event!r}")
+
+    # -- parameter groups -----------------------------------------------------------------
+    def _latest(self, op: str):
+        for event in reversed(self._growth):
+            if event["op"] == op:
+                return event
+        return None
+
+    def parameter_groups(self) -> Dict[str, List[Tuple[str, nn.Parameter]]]:
+        """All parameters, each in exactly one group (``PARAMETER_GROUPS``).
+
+        ``encoder``: voxel UNet, language encoder, proprio MLP. ``perceiver``: the
+        PerceiverIO (patch embedding, projections, latents, attention blocks, latent
+        decoder) including extension columns added before the latest ``extend``.
+        ``perceiver_extensions``: the W_Q/W_K columns of the latest ``extend``.
+        ``prompts``: prompts and gates of the skills of the latest ``add_prompts``;
+        ``prompts_old``: those of earlier calls. ``decoder``: the action decoder.
+        """
+        groups: Dict[str, List[Tuple[str, nn.Parameter]]] = {g: [] for g in PARAMETER_GROUPS}
+        latest_prompts = set((self._latest("add_prompts") or {}).get("skills", []))
+        n_ext = sum(1 for e in self._growth if e["op"] == "extend")
+        latest_ext = f".extensions.{n_ext - 1}" if n_ext else None
+        for name, param in self.named_parameters():
+            root = name.split(".", 1)[0]
+            if root in ("voxel_encoder", "language_encoder", "proprio_encoder"):
+                group = "encoder"
+            elif root == "decoder":
+                group = "decoder"
+            elif name.startswith(("perceiver.prompts.", "perceiver.prompt_gates.")):
+                skill = name.split(".", 2)[2]
+                group = "prompts" if skill in latest_prompts else "prompts_old"
+            elif latest_ext is not None and name.endswith(latest_ext):
+                group = "perceiver_extensions"
+            elif root in ("perceiver", "patchify"):
+                group = "perceiver"
+            else:  # a submodule added later: fail loudly rather than mis-freeze it
+                raise RuntimeError(f"parameter_groups: parameter {name!r} belongs to no group")
+            groups[group].append((name, param))
+        return groups
+
+    def freeze(self, groups: Iterable[str], frozen: bool = True) -> None:
+        """Set ``requires_grad = not frozen`` for every parameter of the named groups."""
+        groups = [groups] if isinstance(groups, str) else list(groups)
+        unknown = [g for g in groups if g not in PARAMETER_GROUPS]
+        if unknown:
+            raise ValueError(f"freeze: unknown groups {unknown}; known: {list(PARAMETER_GROUPS)}")
+        table = self.parameter_groups()
+        for g in groups:
+            for _, param in table[g]:
+                param.requires_grad_(not frozen)
+
+    def unfreeze(self, groups: Iterable[str]) -> None:
+        self.freeze(groups, frozen=False)
+
+    def trainable_parameters(self) -> List[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    # -- forward ------------------------------------------------------------------------
+    def _autocast(self, device: torch.device):
+        dtype = _DTYPES.get(self.config.autocast) if self.config.autocast else None
+        if dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=device.type, dtype=dtype)
+
+    def forward_grid(self, grid: Tensor, low_dim: Tensor, instructions) -> Dict[str, Tensor]:
+        """A voxel grid (B, 10, V, V, V) -> outputs (see :meth:`forward`)."""
+        v = self.config.voxel_size
+        if grid.dim() != 5 or grid.shape[1:] != (NUM_VOXEL_CHANNELS, v, v, v):
+            raise ValueError(f"VoxelPolicy: grid must be (B, {NUM_VOXEL_CHANNELS}, {v}, {v}, {v}), got {tuple(grid.shape)}")
+        b = grid.shape[0]
+        if low_dim.shape != (b, self.config.proprio_dim):
+            raise ValueError(f"VoxelPolicy: low_dim must be ({b}, {self.config.proprio_dim}), got {tuple(low_dim.shape)}")
+        texts = _instructions_list(instructions, b)
+        lang, lang_pad = self.language_encoder(texts)
+        with self._autocast(grid.device):
+            feats = self.voxel_encoder(grid)
+            tokens = self.patchify(feats)
+            proprio = self.proprio_encoder(low_dim)
+            out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio)
+            out = self.decoder(out_tokens, feats)
+        return {k: out[k].float() for k in OUTPUT_KEYS}
+
+    def forward(
+        self,
+        points: Tensor,
+        colors: Tensor,
+        low_dim: Tensor,
+        instructions,
+        point_mask: Optional[Tensor] = None,
+    ) -> Dict[str, Tensor]:
+        """Predict one keyframe per sample.
+
+        Args:
+            points: (B, N, 3) or (B, H, W, 3) world-frame positions.
+            colors: matching (B, N, 3) / (B, H, W, 3), or an image (B, 3, H, W);
+                float in [0, 1] or uint8.
+            low_dim: (B, proprio_dim).
+            instructions: B strings (one string is used for the whole batch).
+            point_mask: optional (B, N) or (B, H, W) bool, True for valid points
+                (e.g. pixels with depth).
+
+        Returns:
+            ``trans`` (B, V, V, V), ``rot`` (B, 3, bins), ``grip`` (B, 2),
+            ``collision`` (B, 2) logits and ``features`` (B, head_hidden), float32.
+        """
+        points, colors, point_mask = flatten_cloud(points, colors, point_mask)
+        grid = self.voxelizer(points, colors, point_mask)
+        return self.forward_grid(grid, low_dim, instructions)
+
+
+def flatten_cloud(points: Tensor, colors: Tensor, mask: Optional[Tensor] = None, names=("points", "colors", "point_mask")):
+    """Accept (B, N, 3) or (B, H, W, 3) clouds with per-point or image-layout colours."""
+    pn, cn, mn = names
+    if points.dim() not in (3, 4) or points.shape[-1] != 3:
+        raise ValueError(f"{pn}: expected (B, N, 3) or (B, H, W, 3), got {tuple(points.shape)}")
+    b = points.shape[0]
+    if colors.shape != points.shape:
+        image_layout = points.dim() == 4 and colors.shape == (b, 3, *points.shape[1:3])
+        if not image_layout:
+            raise ValueError(
+                f"{cn}: expected {tuple(points.shape)} (or (B, 3, H, W) for an image), got {tuple(colors.shape)}"
+            )
+        colors = colors.permute(0, 2, 3, 1)
+    if mask is not None:
+        if mask.shape != points.shape[:-1]:
+            raise ValueError(f"{mn}: expected {tuple(points.shape[:-1])}, got {tuple(mask.shape)}")
+        mask = mask.reshape(b, -1)
+    return points.reshape(b, -1, 3), colors.reshape(b, -1, 3), mask
+
+
+class VoxelPolicyModule(TensorDictModuleBase):
+    """:class:`VoxelPolicy` over TensorDicts.
+
+    Reads (key names configurable):
+
+    * ``("obs", "points")`` (B, N, 3) or (B, H, W, 3) world-frame points;
+    * ``("obs", "colors")`` matching, or an image (B, 3, H, W); float [0, 1] or uint8;
+    * ``("obs", "low_dim")`` (B, proprio_dim);
+    * ``"instruction"``: one str per sample (a list, ``NonTensorStack`` or one
+      ``NonTensorData`` for the whole batch);
+    * optional ``("obs", "point_mask")`` bool, True for valid points.
+
+    ``"skill"`` is not read: all learned prompts are used for every sample.
+
+    Writes ``("q", "trans")`` (B, V, V, V), ``("q", "rot")`` (B, 3, 72),
+    ``("q", "grip")`` (B, 2), ``("q", "collision")`` (B, 2) logits and ``"features"``
+    (B, head_hidden). A TensorDict without a batch dimension (one environment step) is
+    handled as a batch of one, and its outputs are written without one.
+    """
+
+    def __init__(
+        self,
+        policy: VoxelPolicy,
+        *,
+        points_key=("obs", "points"),
+        colors_key=("obs", "colors"),
+        low_dim_key=("obs", "low_dim"),
+        instruction_key="instruction",
+        point_mask_key=("obs", "point_mask"),
+        out_prefix="q",
+        features_key="features",
+    ):
+        super().__init__()
+        self.policy = policy
+        self.points_key, self.colors_key, self.low_dim_key = points_key, colors_key, low_dim_key
+        self.instruction_key, self.point_mask_key = instruction_key, point_mask_key
+        self.in_keys = [points_key, colors_key, low_dim_key, instruction_key]
+        self.q_keys = {k: (out_prefix, k) for k in ("trans", "rot", "grip", "collision")}
+        self.features_key = features_key
+        self.out_keys = [*self.q_keys.values(), features_key]
+
+    # Convenience pass-throughs, so training code can hold only the module.
+    def parameter_groups(self):
+        return self.policy.parameter_groups()
+
+    def freeze(self, groups, frozen: bool = True):
+        self.policy.freeze(groups, frozen)
+
+    def extend(self, d_new: Optional[int] = None):
+        return self.policy.extend(d_new)
+
+    def add_prompts(self, skill_names, length: Optional[int] = None):
+        return self.policy.add_prompts(skill_names, length)
+
+    def _get(self, td: TensorDictBase, key):
+        if key not in td.keys(include_nested=True):
+            raise ValueError(f"VoxelPolicyModule: missing key {key!r} in the input TensorDict")
+        return td.get(key)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        points = self._get(td, self.points_key)
+        colors = self._get(td, self.colors_key)
+        low_dim = self._get(td, self.low_dim_key)
+        instructions = td[self.instruction_key] if self.instruction_key in td.keys(include_nested=True) else None
+        if instructions is None:
+            raise ValueError(f"VoxelPolicyModule: missing key {self.instruction_key!r} in the input TensorDict")
+        mask = td.get(self.point_mask_key) if self.point_mask_key in td.keys(include_nested=True) else None
+        unbatched = low_dim.dim() == 1
+        if unbatched:
+            points, colors, low_dim = points.unsqueeze(0), colors.unsqueeze(0), low_dim.unsqueeze(0)
+            mask = None if mask is None else mask.unsqueeze(0)
+            instructions = instructions if isinstance(instructions, str) else list(instructions)[:1]
+        try:
+            points, colors, mask = flatten_cloud(
+                points, colors, mask, names=(repr(self.points_key), repr(self.colors_key), repr(self.point_mask_key))
+            )
+        except ValueError as err:
+            raise ValueError(f"VoxelPolicyModule: {err}") from None
+        b = points.shape[0]
+        if low_dim.dim() != 2 or low_dim.shape != (b, self.policy.config.proprio_dim):
+            raise ValueError(
+                f"VoxelPolicyModule: {self.low_dim_key!r} must be ({b}, {self.policy.config.proprio_dim}), "
+                f"got {tuple(low_dim.shape)}"
+            )
+        try:
+            texts = _instructions_list(instructions, b, key=repr(self.instruction_key))
+        except ValueError as err:
+            raise ValueError(f"VoxelPolicyModule: {err}") from None
+        out = self.policy(points, colors, low_dim, texts, mask)
+        for name, key in self.q_keys.items():
+            td.set(key, out[name][0] if unbatched else out[name])
+        td.set(self.features_key, out["features"][0] if unbatched else out["features"])
+        return td

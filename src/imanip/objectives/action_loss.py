@@ -1,0 +1,189 @@
+"""The keyframe action loss (PerAct's, iManip's L_act): cross-entropy on the four heads."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase, dispatch
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+
+class KeyframeActionLoss(LossModule):
+    """Cross-entropy on translation, rotation, gripper and collision logits.
+
+    Runs the actor (e.g. :class:`~imanip.models.VoxelPolicyModule`) on the batch and
+    compares its logits with the targets (key names in ``_AcceptedKeys``, settable
+    with ``set_keys``):
+
+    * ``("action", "trans_idx")`` (B, 3) voxel index, against ``("q", "trans")``
+      (B, V, V, V) taken as one V^3-way classification;
+    * ``("action", "rot_idx")`` (B, 3) Euler bins, against ``("q", "rot")`` (B, 3, bins):
+      one classification per axis, the three losses summed as in PerAct;
+    * ``("action", "grip")`` (B,) 1 = open, against ``("q", "grip")`` (B, 2);
+    * ``("action", "collision")`` (B,) 1 = ignore collisions, against
+      ``("q", "collision")`` (B, 2).
+
+    Returns ``loss_trans``, ``loss_rot``, ``loss_grip``, ``loss_collision`` (each
+    weighted, PerAct's weights are all 1.0; their sum is the total loss), and detached
+    metrics: ``acc_trans``, ``acc_rot`` (all three bins right), ``acc_rot_axis``,
+    ``acc_grip``, ``acc_collision``. With ``reduction="none"`` the losses are per
+    sample (B,), e.g. to rank demonstrations by their action loss.
+
+    The actor is used as it is (not copied into functional parameters), so it can
+    grow (``extend``, ``add_prompts``) and be frozen group by group after the loss was
+    built.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        trans_logits: NestedKey = ("q", "trans")
+        rot_logits: NestedKey = ("q", "rot")
+        grip_logits: NestedKey = ("q", "grip")
+        collision_logits: NestedKey = ("q", "collision")
+        trans_idx: NestedKey = ("action", "trans_idx")
+        rot_idx: NestedKey = ("action", "rot_idx")
+        grip: NestedKey = ("action", "grip")
+        collision: NestedKey = ("action", "collision")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    out_keys = [
+        "loss_trans",
+        "loss_rot",
+        "loss_grip",
+        "loss_collision",
+        "acc_trans",
+        "acc_rot",
+        "acc_rot_axis",
+        "acc_grip",
+        "acc_collision",
+    ]
+
+    actor_network: TensorDictModuleBase
+
+    def __init__(
+        self,
+        actor_network: TensorDictModuleBase,
+        *,
+        trans_weight: float = 1.0,
+        rot_weight: float = 1.0,
+        grip_weight: float = 1.0,
+        collision_weight: float = 1.0,
+        reduction: Optional[str] = None,
+    ):
+        reduction = "mean" if reduction is None else reduction
+        if reduction not in ("mean", "sum", "none"):
+            raise ValueError(f"KeyframeActionLoss: reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
+        super().__init__()
+        self.actor_network = actor_network
+        self.weights = {"trans": trans_weight, "rot": rot_weight, "grip": grip_weight, "collision": collision_weight}
+        self.reduction = reduction
+        self._in_keys = None
+
+    @property
+    def functional(self) -> bool:
+        return False
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self):
+        if self._in_keys is None:
+            k = self.tensor_keys
+            keys = [*getattr(self.actor_network, "in_keys", []), k.trans_idx, k.rot_idx, k.grip, k.collision]
+            self._in_keys = list(dict.fromkeys(keys))
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values):
+        self._in_keys = values
+
+    def set_keys(self, **kwargs) -> None:
+        super().set_keys(**kwargs)
+        self._in_keys = None
+
+    def _target(self, td: TensorDictBase, key, shape) -> torch.Tensor:
+        if key not in td.keys(include_nested=True):
+            raise ValueError(f"KeyframeActionLoss: missing target key {key!r}")
+        t = td.get(key)
+        if t.is_floating_point():
+            t = t.round()
+        t = t.to(torch.int64)
+        if tuple(t.shape) != tuple(shape):
+            # Accept a trailing singleton (B, 1) for the binary targets.
+            if t.dim() == len(shape) + 1 and t.shape[-1] == 1 and tuple(t.shape[:-1]) == tuple(shape):
+                t = t.squeeze(-1)
+            else:
+                raise ValueError(f"KeyframeActionLoss: target {key!r} must be {tuple(shape)}, got {tuple(t.shape)}")
+        return t
+
+    def _logits(self, td: TensorDictBase, key) -> torch.Tensor:
+        if key not in td.keys(include_nested=True):
+            raise ValueError(f"KeyframeActionLoss: the actor did not write {key!r}")
+        return td.get(key)
+
+    def _reduce(self, loss: torch.Tensor) -> torch.Tensor:
+        if self.reduction == "mean":
+            return loss.mean()
+        if self.reduction == "sum":
+            return loss.sum()
+        return loss
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        k = self.tensor_keys
+        # The actor writes its logits into the batch itself, so that losses summed after
+        # this one (distillation, LwF) read the same forward pass instead of running another.
+        td = self.actor_network(tensordict)
+
+        trans = self._logits(td, k.trans_logits)
+        b = trans.shape[0]
+        if trans.dim() != 4:
+            raise ValueError(f"KeyframeActionLoss: {k.trans_logits!r} must be (B, V, V, V), got {tuple(trans.shape)}")
+        v = trans.shape[1]
+        rot = self._logits(td, k.rot_logits)
+        grip = self._logits(td, k.grip_logits)
+        collision = self._logits(td, k.collision_logits)
+
+        trans_idx = self._target(td, k.trans_idx, (b, 3))
+        rot_idx = self._target(td, k.rot_idx, (b, 3))
+        grip_t = self._target(td, k.grip, (b,))
+        coll_t = self._target(td, k.collision, (b,))
+        if bool(((trans_idx < 0) | (trans_idx >= v)).any()):
+            raise ValueError(f"KeyframeActionLoss: {k.trans_idx!r} has indices outside [0, {v})")
+        if bool(((rot_idx < 0) | (rot_idx >= rot.shape[-1])).any()):
+            raise ValueError(f"KeyframeActionLoss: {k.rot_idx!r} has bins outside [0, {rot.shape[-1]})")
+
+        trans_flat = trans.reshape(b, -1).float()
+        trans_target = (trans_idx[:, 0] * v + trans_idx[:, 1]) * v + trans_idx[:, 2]
+        loss_trans = F.cross_entropy(trans_flat, trans_target, reduction="none")
+        rot = rot.float()
+        loss_rot = F.cross_entropy(rot.reshape(b * 3, -1), rot_idx.reshape(-1), reduction="none").view(b, 3).sum(-1)
+        loss_grip = F.cross_entropy(grip.float(), grip_t, reduction="none")
+        loss_coll = F.cross_entropy(collision.float(), coll_t, reduction="none")
+
+        with torch.no_grad():
+            rot_hit = rot.argmax(-1) == rot_idx
+            metrics = {
+                "acc_trans": (trans_flat.argmax(-1) == trans_target).float(),
+                "acc_rot": rot_hit.all(-1).float(),
+                "acc_rot_axis": rot_hit.float().mean(-1),
+                "acc_grip": (grip.argmax(-1) == grip_t).float(),
+                "acc_collision": (collision.argmax(-1) == coll_t).float(),
+            }
+        w = self.weights
+        out = {
+            "loss_trans": self._reduce(w["trans"] * loss_trans),
+            "loss_rot": self._reduce(w["rot"] * loss_rot),
+            "loss_grip": self._reduce(w["grip"] * loss_grip),
+            "loss_collision": self._reduce(w["collision"] * loss_coll),
+        }
+        for name, value in metrics.items():
+            out[name] = value if self.reduction == "none" else value.mean()
+        return TensorDict(out, batch_size=[b] if self.reduction == "none" else [])

@@ -1,0 +1,100 @@
+"""From stored keyframe samples to what the policy reads.
+
+Datasets keep RGB-D and camera matrices (a 128x128 frame is ~115 KB; a voxel grid would
+be far larger), so points are back-projected per batch. The policy's voxel grid may
+differ from the one the dataset's ``trans_idx`` was computed for: the target voxel is
+recomputed from the continuous keyframe position.
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import torch
+from tensordict import NonTensorStack, TensorDict, TensorDictBase
+
+from ..envs.camera import depth_to_points
+from ..models.voxelizer import point_to_voxel_index
+
+
+def to_policy_batch(samples: TensorDictBase, instructions: Sequence[str], bounds, voxel_size: int) -> TensorDict:
+    """Samples (B,) with ``obs`` rgb/depth/intrinsics/extrinsics/low_dim (and ``action``)
+    -> a batch with ``("obs", "points" | "colors" | "point_mask" | "low_dim")``,
+    ``instruction`` and, when present, ``action`` with ``trans_idx`` for ``voxel_size``."""
+    obs = samples.get("obs")
+    for key in ("rgb", "depth", "intrinsics", "extrinsics", "low_dim"):
+        if key not in obs.keys():
+            raise ValueError(f"to_policy_batch: samples lack ('obs', {key!r})")
+    b = samples.shape[0]
+    if len(instructions) != b:
+        raise ValueError(f"to_policy_batch: {b} samples but {len(instructions)} instructions")
+    points, valid = depth_to_points(obs.get("depth"), obs.get("intrinsics"), obs.get("extrinsics"))
+    out = TensorDict(
+        {
+            "obs": TensorDict(
+                {
+                    "points": points,
+                    "colors": obs.get("rgb"),
+                    "point_mask": valid,
+                    "low_dim": obs.get("low_dim").to(torch.float32),
+                },
+                [b],
+            )
+        },
+        [b],
+    )
+    out["instruction"] = NonTensorStack.from_list(list(instructions))
+    if "action" in samples.keys():
+        action = samples.get("action").clone()
+        action.set("trans_idx", point_to_voxel_index(action.get("position"), bounds, voxel_size).long())
+        out.set("action", action)
+    for key in ("skill_id", "keyframe_idx", "episode", "variation"):
+        if key in samples.keys():
+            out.set(key, samples.get(key))
+    return out
+
+
+class DatasetSampler:
+    """Uniform batches over several skills' datasets, reproducible and resumable.
+
+    Args:
+        datasets: :class:`~imanip.data.dataset.KeyframeDataset` s (one per skill).
+        seed: seeds the sampler's own generator; its state is part of checkpoints.
+        skill_ids: the ``skill_id`` written into each dataset's samples (default: its
+            position in ``datasets``); a scenario passes the skills' global indices.
+    """
+
+    def __init__(self, datasets: Sequence, seed: int = 0, skill_ids: Optional[Sequence[int]] = None):
+        if not datasets:
+            raise ValueError("DatasetSampler: needs at least one dataset")
+        self.datasets = list(datasets)
+        self.skill_ids = list(skill_ids) if skill_ids is not None else list(range(len(self.datasets)))
+        if len(self.skill_ids) != len(self.datasets):
+            raise ValueError(f"DatasetSampler: {len(self.datasets)} datasets but {len(self.skill_ids)} skill ids")
+        self.sizes = torch.tensor([len(d) for d in self.datasets])
+        self.offsets = torch.cumsum(self.sizes, 0) - self.sizes
+        self.total = int(self.sizes.sum())
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def draw(self, batch_size: int) -> tuple[TensorDict, list[str]]:
+        flat = torch.randint(0, self.total, (batch_size,), generator=self.generator)
+        return self.gather(flat)
+
+    def gather(self, flat: torch.Tensor) -> tuple[TensorDict, list[str]]:
+        which = torch.searchsorted(self.offsets, flat, right=True) - 1
+        rows, texts = [], []
+        for i, ds_idx in zip(flat.tolist(), which.tolist()):
+            ds = self.datasets[ds_idx]
+            local = i - int(self.offsets[ds_idx])
+            row = ds.data[local].exclude("index") if "index" in ds.data.keys() else ds.data[local]
+            row = row.to_tensordict() if hasattr(row, "to_tensordict") else row
+            row.set("skill_id", torch.tensor(self.skill_ids[ds_idx]))
+            rows.append(row)
+            texts.append(ds.instructions_for(row.get("episode"))[0])
+        return torch.stack(rows), texts
+
+    def state_dict(self) -> dict:
+        return {"generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,64 @@
+"""Multi-task training of one policy on recorded datasets (``imanip train``)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from .batches import DatasetSampler
+from .checkpoint import save_policy
+from .trainer import StageTrainer, TrainConfig
+
+
+def make_policy(config: str = "cpu", bounds=None, seed: int = 0):
+    from ..envs.maniskill_env import LOW_DIM
+    from ..models.config import PolicyConfig
+    from ..models.policy import VoxelPolicy, VoxelPolicyModule
+
+    if config not in ("cpu", "paper"):
+        raise ValueError(f"policy config must be 'cpu' or 'paper', got {config!r}")
+    factory = PolicyConfig.cpu if config == "cpu" else PolicyConfig.paper
+    overrides = dict(proprio_dim=LOW_DIM)
+    if bounds is not None:
+        overrides["scene_bounds"] = tuple(bounds)
+    torch.manual_seed(seed)
+    return VoxelPolicyModule(VoxelPolicy(factory(**overrides)))
+
+
+def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=3e-4, seed=0, resume=False, augment=True) -> dict:
+    from torchrl.record.loggers.csv import CSVLogger
+
+    from ..data.dataset import KeyframeDataset
+    from ..objectives.action_loss import KeyframeActionLoss
+
+    datasets = [KeyframeDataset.load(d) for d in data]
+    bounds = datasets[0].meta["bounds"]
+    for d in datasets[1:]:
+        if d.meta["bounds"] != bounds:
+            raise ValueError(f"datasets disagree on scene bounds: {d.meta['bounds']} vs {bounds}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    module = make_policy(config, bounds, seed)
+    skills = list(dict.fromkeys(d.skill for d in datasets))
+    cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, seed=seed, augment=augment)
+    trainer = StageTrainer(
+        module, [KeyframeActionLoss(module)], DatasetSampler(datasets, seed=seed), cfg,
+        checkpoint=out / "trainer.pt", logger=CSVLogger("train", log_dir=str(out / "logs")),
+    )
+    if not resume and trainer.checkpoint.exists():
+        raise ValueError(f"{trainer.checkpoint} exists: pass --resume to continue it, or choose another --out")
+    t = time.perf_counter()
+    result = trainer.fit(resume=resume)
+    save_policy(module, out / "policy.pt", skills=skills, bounds=bounds)
+    summary = dict(
+        out=str(out), skills=skills, steps=result.steps, final_loss=round(result.final_loss, 4),
+        steps_to_plateau=result.steps_to_plateau, seconds=round(time.perf_counter() - t, 1),
+        steps_per_s=round((result.steps) / max(result.seconds, 1e-9), 2) if result.seconds else None,
+        trainable_params=sum(p.numel() for p in module.parameters() if p.requires_grad),
+        total_params=sum(p.numel() for p in module.parameters()),
+    )
+    (out / "train.json").write_text(json.dumps(summary, indent=1))
+    return summary

@@ -1,0 +1,254 @@
+"""One stage of training: the loop the continual learner calls once per stage.
+
+It draws batches from a sampler, applies PerAct's SE(3) augmentation, sums the loss
+modules' ``loss_*`` terms (the action loss, plus whatever a method adds: distillation,
+EWC, ...), steps the optimiser under a warm-up + cosine schedule, shows a progress bar
+with the loss and steps/s, logs scalars, and checkpoints everything needed to resume
+mid-stage and reach the same result: model, optimiser, scheduler, sampler and RNG
+states, the loss history.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+import torch
+
+from .batches import to_policy_batch
+from .checkpoint import atomic_save, policy_state
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 1000
+    batch_size: int = 4
+    lr: float = 3e-4
+    weight_decay: float = 1e-6
+    optimizer: str = "adam"  # adam | adamw | sgd
+    warmup_steps: int = 100
+    schedule: str = "cosine"  # cosine | constant
+    min_lr_fraction: float = 0.05
+    grad_clip: Optional[float] = 10.0
+    augment: bool = True
+    translation_fraction: float = 0.125
+    max_yaw_deg: float = 45.0
+    log_every: int = 25
+    checkpoint_every: int = 250
+    seed: int = 0
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.steps < 0 or self.batch_size <= 0:
+            raise ValueError(f"TrainConfig: steps must be >= 0 and batch_size > 0, got {self.steps}, {self.batch_size}")
+        if self.optimizer not in ("adam", "adamw", "sgd"):
+            raise ValueError(f"TrainConfig: optimizer must be adam, adamw or sgd, got {self.optimizer!r}")
+        if self.schedule not in ("cosine", "constant"):
+            raise ValueError(f"TrainConfig: schedule must be cosine or constant, got {self.schedule!r}")
+
+
+@dataclass
+class TrainResult:
+    steps: int
+    seconds: float
+    final_loss: float
+    steps_to_plateau: int
+    history: list = field(repr=False, default_factory=list)
+
+
+def steps_to_plateau(history: Sequence[float], window: int = 50, tolerance: float = 0.05) -> int:
+    """The first step whose running mean loss is within ``tolerance`` of the last window's mean."""
+    h = np.asarray(history, dtype=np.float64)
+    if len(h) < 2 * window:
+        return len(h)
+    kernel = np.ones(window) / window
+    running = np.convolve(h, kernel, mode="valid")
+    final = running[-1]
+    scale = max(abs(final), 1e-8)
+    close = np.nonzero(np.abs(running - final) <= tolerance * scale + 1e-3)[0]
+    return int(close[0] + window) if len(close) else len(h)
+
+
+def _rng_state() -> dict:
+    return dict(torch=torch.get_rng_state(), numpy=np.random.get_state(), python=random.getstate())
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+class StageTrainer:
+    """Trains ``module`` (a VoxelPolicyModule) for one stage.
+
+    Args:
+        module: the policy; only its parameters with ``requires_grad`` are optimised.
+        losses: loss modules called on the batch in order; the first is usually the
+            :class:`~imanip.objectives.KeyframeActionLoss` (which runs the policy); later
+            ones read what it wrote. Every ``loss_*`` entry is summed (each module weights
+            its own terms).
+        sampler: ``draw(batch_size) -> (samples, instructions)`` with ``state_dict``.
+        checkpoint: where to write the resumable state (None: no checkpoints).
+        logger: a TorchRL logger (``log_scalar(name, value, step)``), optional.
+    """
+
+    def __init__(self, module, losses: Sequence, sampler, config: TrainConfig,
+                 checkpoint: Optional[str | Path] = None, logger=None, tag: str = "train",
+                 extra_state: Optional[Callable[[], dict]] = None):
+        self.module = module
+        self.losses = list(losses)
+        self.sampler = sampler
+        self.config = config
+        self.checkpoint = Path(checkpoint) if checkpoint else None
+        self.logger = logger
+        self.tag = tag
+        self.extra_state = extra_state
+        cfg = module.policy.config
+        self.bounds = cfg.scene_bounds
+        self.voxel_size = cfg.voxel_size
+        self.params = [p for p in module.parameters() if p.requires_grad]
+        if not self.params:
+            raise ValueError("StageTrainer: no trainable parameters (everything is frozen)")
+        self.optimizer = self._make_optimizer()
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self._lr_factor)
+        self.aug_generator = torch.Generator().manual_seed(config.seed + 1)
+        self.augmentation = None
+        if config.augment:
+            from ..objectives.augmentation import SE3Augmentation
+
+            self.augmentation = SE3Augmentation(
+                self.bounds, self.voxel_size, translation_fraction=config.translation_fraction,
+                max_yaw_deg=config.max_yaw_deg, generator=self.aug_generator,
+            )
+        self.step = 0
+        self.history: list[float] = []
+
+    def _make_optimizer(self):
+        c = self.config
+        if c.optimizer == "adam":
+            return torch.optim.Adam(self.params, lr=c.lr, weight_decay=c.weight_decay)
+        if c.optimizer == "adamw":
+            return torch.optim.AdamW(self.params, lr=c.lr, weight_decay=c.weight_decay)
+        return torch.optim.SGD(self.params, lr=c.lr, momentum=0.9, weight_decay=c.weight_decay)
+
+    def _lr_factor(self, step: int) -> float:
+        c = self.config
+        if c.warmup_steps > 0 and step < c.warmup_steps:
+            return (step + 1) / c.warmup_steps
+        if c.schedule == "constant" or c.steps <= c.warmup_steps:
+            return 1.0
+        t = (step - c.warmup_steps) / max(1, c.steps - c.warmup_steps)
+        return c.min_lr_fraction + (1 - c.min_lr_fraction) * 0.5 * (1 + math.cos(math.pi * min(t, 1.0)))
+
+    # -- state ----------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        state = dict(
+            policy=policy_state(self.module),
+            optimizer=self.optimizer.state_dict(),
+            scheduler=self.scheduler.state_dict(),
+            step=self.step,
+            history=list(self.history),
+            sampler=self.sampler.state_dict(),
+            aug_generator=self.aug_generator.get_state(),
+            rng=_rng_state(),
+            config=asdict(self.config),
+        )
+        for i, loss in enumerate(self.losses):
+            if hasattr(loss, "trainer_state"):
+                state[f"loss_{i}"] = loss.trainer_state()
+        if self.extra_state is not None:
+            state["extra"] = self.extra_state()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.module.policy.load_state_dict(state["policy"]["state_dict"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.step = int(state["step"])
+        self.history = list(state["history"])
+        self.sampler.load_state_dict(state["sampler"])
+        self.aug_generator.set_state(state["aug_generator"])
+        _set_rng_state(state["rng"])
+
+    def save(self) -> None:
+        if self.checkpoint is not None:
+            atomic_save(self.state_dict(), self.checkpoint)
+
+    def try_resume(self) -> bool:
+        if self.checkpoint is None or not self.checkpoint.is_file():
+            return False
+        state = torch.load(self.checkpoint, map_location="cpu", weights_only=False)
+        self.load_state_dict(state)
+        return True
+
+    # -- loop -----------------------------------------------------------------------------
+    def train_step(self) -> dict:
+        samples, texts = self.sampler.draw(self.config.batch_size)
+        batch = to_policy_batch(samples, texts, self.bounds, self.voxel_size)
+        if self.augmentation is not None:
+            batch = self.augmentation(batch)
+        terms = {}
+        for loss in self.losses:
+            out = loss(batch)
+            for key, value in out.items():
+                terms[key] = value
+        total = sum(v for k, v in terms.items() if k.startswith("loss_"))
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if self.config.grad_clip:
+            torch.nn.utils.clip_grad_norm_(self.params, self.config.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        return {k: float(v.detach()) for k, v in terms.items()} | {"loss": float(total.detach())}
+
+    def fit(self, resume: bool = True, stop_after: Optional[int] = None) -> TrainResult:
+        """Train to ``config.steps`` (resuming from the checkpoint when there is one).
+
+        ``stop_after`` ends the call after that many steps of this call (to test resuming).
+        """
+        if resume:
+            self.try_resume()
+        self.module.train()
+        c = self.config
+        bar = None
+        if c.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=c.steps, initial=self.step, desc=self.tag, unit="step", leave=False)
+        t0 = time.perf_counter()
+        start = self.step
+        last = {}
+        while self.step < c.steps:
+            last = self.train_step()
+            self.history.append(last["loss"])
+            self.step += 1
+            if self.logger is not None and self.step % c.log_every == 0:
+                for key, value in last.items():
+                    self.logger.log_scalar(f"{self.tag}/{key}", value, step=self.step)
+            if bar is not None:
+                bar.update(1)
+                if self.step % 5 == 0:
+                    rate = (self.step - start) / max(time.perf_counter() - t0, 1e-9)
+                    bar.set_postfix(loss=f"{last['loss']:.3f}", sps=f"{rate:.1f}")
+            if c.checkpoint_every and self.step % c.checkpoint_every == 0:
+                self.save()
+            if stop_after is not None and self.step - start >= stop_after:
+                break
+        if bar is not None:
+            bar.close()
+        if self.step >= c.steps:
+            self.save()
+        self.module.eval()
+        return TrainResult(
+            steps=self.step,
+            seconds=time.perf_counter() - t0,
+            final_loss=float(np.mean(self.history[-50:])) if self.history else float("nan"),
+            steps_to_plateau=steps_to_plateau(self.history),
+            history=self.history,
+        )

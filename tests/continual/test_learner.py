@@ -1,0 +1,97 @@
+import json
+
+import pytest
+import torch
+
+from imanip.continual import ContinualLearner, LearnerConfig, Scenario, preset
+from imanip.continual.hooks import before_stage, make_teacher
+from imanip.evaluation.offline import offline_evaluator
+from imanip.training import TrainConfig
+from imanip.training.single import make_policy
+from synthetic_data import synthetic_dataset
+
+
+@pytest.fixture(scope="module")
+def datasets():
+    return {f"s{i}": synthetic_dataset(n=8, seed=i, skill=f"s{i}") for i in range(3)}
+
+
+def _config(steps=4):
+    return LearnerConfig(train=TrainConfig(steps=steps, batch_size=2, warmup_steps=1, checkpoint_every=1, progress=False),
+                         stats_batch=4)
+
+
+def _learner(datasets, out, method="imanip", steps=4):
+    scenario = Scenario.parse("B1-2N1", ["s0", "s1", "s2"])
+    return ContinualLearner(scenario, preset(method), datasets, offline_evaluator(datasets), out, _config(steps),
+                            log=lambda *_: None)
+
+
+def test_scenarios_and_impossible_specs():
+    sc = Scenario.parse("B5-5N1", [f"k{i}" for i in range(10)])
+    assert len(sc.stages) == 6 and sc.stages[1].new == ("k5",) and sc.stages[1].old == tuple(f"k{i}" for i in range(5))
+    sc = Scenario.parse("B2-4N2", [f"k{i}" for i in range(10)])
+    assert sc.stages[-1].learned == tuple(f"k{i}" for i in range(10))
+    with pytest.raises(ValueError, match="needs 15 skills and the suite has 10"):
+        Scenario.parse("B5-5N2", [f"k{i}" for i in range(10)])
+    with pytest.raises(ValueError, match="form Bn-kNm"):
+        Scenario.parse("5-5", ["a"])
+
+
+@pytest.mark.parametrize("method", ["imanip", "tib", "finetune", "ewc", "lwf", "joint", "er"])
+def test_two_stage_run_end_to_end(datasets, tmp_path, method):
+    scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
+    learner = ContinualLearner(scenario, preset(method), datasets, offline_evaluator(datasets), tmp_path, _config(3),
+                               log=lambda *_: None)
+    doc = learner.run()
+    assert [s["new"] for s in doc["stages"]] == [["s0"], ["s1"]]
+    assert set(doc["stages"][1]["success"]) == {"s0", "s1"}
+    assert all(0 <= v <= 1 for st in doc["stages"] for v in st["success"].values())
+    assert json.loads((tmp_path / "results.json").read_text())["metrics"]["all"][1] is not None
+    mem = doc["stages"][0]["memory"]
+    if method in ("imanip", "tib", "er"):
+        assert mem == {"s0": 2 * 4}  # two exemplars per keyframe index, four indices
+    else:
+        assert mem == {}
+    if method == "imanip":
+        assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
+
+
+def test_killed_mid_stage_and_resumed_gives_the_same_results(datasets, tmp_path):
+    full = _learner(datasets, tmp_path / "full").run()
+    partial = _learner(datasets, tmp_path / "part")
+    assert partial.run(stop_in_stage=(1, 2)) == {"stopped_at": (1, 2)}
+    resumed = _learner(datasets, tmp_path / "part").run(resume=True)
+    for a, b in zip(full["stages"], resumed["stages"]):
+        assert a["success"] == b["success"] and a["final_loss"] == b["final_loss"]
+    assert full["metrics"] == resumed["metrics"]
+
+
+def test_existing_run_is_not_overwritten(datasets, tmp_path):
+    _learner(datasets, tmp_path, steps=2).run()
+    with pytest.raises(ValueError, match="already holds a run"):
+        _learner(datasets, tmp_path, steps=2).run()
+
+
+def test_frozen_groups_and_teacher_are_bit_identical_across_a_stage(datasets):
+    from imanip.continual.scenario import Stage
+    from imanip.objectives.action_loss import KeyframeActionLoss
+    from imanip.objectives.distillation import DistillationLoss
+    from imanip.training import DatasetSampler, StageTrainer
+
+    module = make_policy("cpu", seed=0)
+    method = preset("imanip")
+    before_stage(module, method, Stage(0, ("s0",), ("s0",)))
+    teacher = make_teacher(module)
+    before_stage(module, method, Stage(1, ("s1",), ("s0", "s1")))
+    groups = module.policy.parameter_groups()
+    frozen = {n: p.detach().clone() for g in ("encoder", "perceiver", "prompts_old") for n, p in groups[g]}
+    trained = {n: p.detach().clone() for g in ("prompts", "perceiver_extensions", "decoder") for n, p in groups[g]}
+    t_before = {k: v.clone() for k, v in teacher.policy.state_dict().items()}
+    cfg = TrainConfig(steps=3, batch_size=2, warmup_steps=1, progress=False, checkpoint_every=0)
+    StageTrainer(module, [KeyframeActionLoss(module), DistillationLoss(teacher, 0.01)],
+                 DatasetSampler([datasets["s1"]]), cfg).fit(resume=False)
+    after = dict(module.policy.named_parameters())
+    assert all(torch.equal(after[n], v) for n, v in frozen.items())
+    assert any(not torch.equal(after[n], v) for n, v in trained.items())
+    assert all(torch.equal(teacher.policy.state_dict()[k], v) for k, v in t_before.items())

@@ -1,0 +1,88 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+pytestmark = pytest.mark.sim
+
+
+@pytest.fixture(scope="module")
+def recorded(simulator, tmp_path_factory):
+    from imanip.data.dataset import KeyframeDataset
+    from imanip.data.recording import record_skill
+
+    samples, meta, stats = record_skill("open_drawer", 2, seed=0)
+    path = tmp_path_factory.mktemp("ds") / "open_drawer"
+    KeyframeDataset(samples, meta).save(path)
+    return path, samples, meta, stats
+
+
+def test_only_successful_demos_are_kept(recorded):
+    _, samples, meta, stats = recorded
+    assert stats.succeeded == 2 and meta["episodes"] == 2
+    assert set(samples["episode"].tolist()) == {0, 1}
+    assert meta["waypoint_agreement"] == 1.0
+    for keys in meta["keyframes"]:
+        assert 3 <= len(keys) <= 8
+    # every episode has a sample per keyframe index, plus augmentation frames
+    for e in range(2):
+        idx = samples["keyframe_idx"][samples["episode"] == e]
+        assert set(idx.tolist()) == set(range(len(meta["keyframes"][e])))
+    assert (~samples["is_keyframe_obs"]).any(), "demo augmentation frames are stored"
+
+
+def test_dataset_reloads_without_the_simulator(recorded):
+    path, samples, _, _ = recorded
+    code = f"""
+import sys, json
+for mod in ("sapien", "mani_skill", "mplib"):
+    sys.modules[mod] = None  # importing any of them now fails
+from imanip.data.dataset import KeyframeDataset
+ds = KeyframeDataset.load({str(path)!r})
+print(json.dumps(dict(n=len(ds), skill=ds.skill, instr=ds.instructions_for(ds.data["episode"][:1]),
+                      rgb=int(ds.data["obs", "rgb"].sum()))))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout.strip().splitlines()[-1])
+    assert data["n"] == len(samples) and data["skill"] == "open_drawer"
+    assert data["instr"][0].startswith("open the ")
+    assert data["rgb"] == int(samples["obs", "rgb"].sum())
+
+
+def test_discrete_actions_decode_to_the_keyframe_poses(recorded):
+    from imanip.data.dataset import KeyframeDataset
+    from imanip.models.rotation import bins_to_quaternion, quaternion_geodesic_deg
+    from imanip.models.voxelizer import voxel_index_to_point
+
+    path, _, meta, _ = recorded
+    ds = KeyframeDataset.load(path)
+    a = ds.data["action"]
+    bounds = meta["bounds"]
+    voxel = (bounds[3] - bounds[0]) / meta["voxel_size"]
+    pos = voxel_index_to_point(a["trans_idx"], bounds, meta["voxel_size"])
+    err = (pos - a["position"]).norm(dim=-1)
+    assert err.max() <= voxel, f"translation decodes within one voxel ({voxel:.4f} m), worst {err.max():.4f}"
+    q = bins_to_quaternion(a["rot_idx"])
+    assert quaternion_geodesic_deg(q, a["quaternion"]).max() <= 5.0
+
+
+def test_stored_first_frame_is_the_reset_observation(recorded):
+    """Re-rendering from a restored simulator state reproduces what the camera saw."""
+    from tensordict import TensorDict
+
+    import imanip_envs
+    from imanip.envs import ManiSkillEnv
+
+    _, samples, meta, _ = recorded
+    env = ManiSkillEnv(imanip_envs.env_id("open_drawer"), obs_mode="rgbd", action_mode="keyframe")
+    td = env.reset(TensorDict({"seed": torch.tensor(meta["seeds"][0])}, []))
+    first = samples[(samples["episode"] == 0) & (samples["frame"] == 0)][0]
+    diff = (td["rgb"].float() - first["obs", "rgb"].float()).abs().mean()
+    assert diff < 2.0, diff
+    assert torch.allclose(td["depth"], first["obs", "depth"], atol=2e-3)
+    np.testing.assert_allclose(td["low_dim"][:6].numpy(), first["obs", "low_dim"][:6].numpy(), atol=1e-4)
+    env.close()

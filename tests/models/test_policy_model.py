@@ -1,0 +1,170 @@
+import dataclasses
+
+import pytest
+import torch
+from model_helpers import BOUNDS, make_batch, tiny_config
+from tensordict import NonTensorData, TensorDict
+
+from imanip.models import (
+    PolicyConfig,
+    TokenEmbeddingLanguageEncoder,
+    VoxelPolicy,
+    VoxelPolicyModule,
+    as_env_action,
+    decode_action,
+    encode_keyframe_action,
+    quaternion_geodesic_deg,
+)
+
+
+def _check_outputs(td, b, v, hidden):
+    assert td["q", "trans"].shape == (b, v, v, v)
+    assert td["q", "rot"].shape == (b, 3, 72)
+    assert td["q", "grip"].shape == (b, 2)
+    assert td["q", "collision"].shape == (b, 2)
+    assert td["features"].shape == (b, hidden)
+    for key in [("q", "trans"), ("q", "rot"), ("q", "grip"), ("q", "collision"), "features"]:
+        assert td[key].dtype == torch.float32
+        assert torch.isfinite(td[key]).all()
+
+
+def test_cpu_config_forward_with_bf16_autocast():
+    cfg = PolicyConfig.cpu()
+    assert (cfg.voxel_size, cfg.patch_size, cfg.num_patches) == (32, 4, 512)
+    assert (cfg.num_latents, cfg.latent_dim, cfg.depth, cfg.latent_heads, cfg.latent_dim_head) == (128, 128, 6, 4, 32)
+    assert cfg.language == "token_embedding" and cfg.autocast == "bfloat16"
+    module = VoxelPolicyModule(VoxelPolicy(cfg))
+    td = make_batch(batch=2, n=2048, voxel_size=32)
+    _check_outputs(module(td), 2, 32, cfg.head_hidden)
+
+
+def test_paper_config_structure():
+    cfg = PolicyConfig.paper()
+    assert (cfg.voxel_size, cfg.patch_size, cfg.num_patches) == (100, 5, 8000)
+    assert (cfg.num_latents, cfg.latent_dim, cfg.depth) == (2048, 512, 6)
+    assert (cfg.latent_heads, cfg.latent_dim_head, cfg.cross_heads, cfg.cross_dim_head) == (8, 64, 1, 64)
+    assert cfg.language == "clip" and cfg.lang_max_length == 77
+    # CLIP ships no weights: build the same structure with a stand-in of CLIP's shape.
+    policy = VoxelPolicy(cfg, language_encoder=TokenEmbeddingLanguageEncoder(512, 77))
+    p = policy.perceiver
+    assert p.latents.shape == (2048, 512)
+    assert p.voxel_pos.shape == (8000, 128)
+    assert p.lang_proj.weight.shape == (128, 512)
+    assert len(p.blocks) == 6
+    attn = p.blocks[0].attn
+    assert (attn.heads, attn.dim_head) == (8, 64) and attn.to_q.base.weight.shape == (512, 512)
+    assert (p.cross_attn.heads, p.cross_attn.dim_head) == (1, 64)
+    assert policy.patchify.proj.weight.shape == (128, 128, 5, 5, 5)
+    assert policy.decoder.up[0].weight.shape == (128, 64, 5, 5, 5)
+    unet = sum(x.numel() for x in policy.voxel_encoder.parameters())
+    assert 0.2e6 < unet < 0.5e6  # the paper's "compact 3D UNet, ~0.3M parameters"
+    total = sum(x.numel() for x in policy.parameters())
+    assert 30e6 < total < 45e6  # PerAct's size class (~32M) plus the UNet
+
+
+def test_paper_config_without_clip_weights_explains():
+    with pytest.raises(ValueError, match="clip_weights"):
+        VoxelPolicy(PolicyConfig.paper())
+    with pytest.raises(FileNotFoundError, match="CLIP weights file not found"):
+        VoxelPolicy(PolicyConfig.paper(clip_weights="/nonexistent/RN50.pt"))
+
+
+def test_paper_structured_tiny_forward():
+    # paper(): V divisible into 5^3 patches, depth 6, 8 latent heads, 1 cross head, 77 CLIP-wide tokens.
+    cfg = PolicyConfig.paper(
+        voxel_size=20, unet_channels=(4, 8, 8), voxel_feat_dim=8, token_dim=16, proprio_hidden=16,
+        num_latents=16, latent_dim=32, latent_dim_head=8, cross_dim_head=8, decoder_up_dim=8,
+        decoder_dim=8, head_hidden=32, autocast=None,
+    )  # fmt: skip
+    module = VoxelPolicyModule(VoxelPolicy(cfg, language_encoder=TokenEmbeddingLanguageEncoder(512, 77)))
+    td = make_batch(batch=1, n=1024, voxel_size=20)
+    _check_outputs(module(td), 1, 20, 32)
+
+
+def test_unbatched_env_style_input_and_image_layout_colours():
+    cfg = tiny_config()
+    module = VoxelPolicyModule(VoxelPolicy(cfg)).eval()
+    g = torch.Generator().manual_seed(0)
+    lo, hi = torch.tensor(BOUNDS[:3]), torch.tensor(BOUNDS[3:])
+    points = lo + torch.rand(8, 8, 3, generator=g) * (hi - lo)
+    rgb = torch.randint(0, 256, (3, 8, 8), dtype=torch.uint8, generator=g)
+    td = TensorDict(
+        {"obs": {"points": points, "colors": rgb, "low_dim": torch.rand(4), "point_mask": torch.ones(8, 8, dtype=torch.bool)},
+         "instruction": NonTensorData("pick up the cube")},
+        batch_size=[],
+    )  # fmt: skip
+    out = module(td)
+    assert out["q", "trans"].shape == (16, 16, 16) and out["q", "rot"].shape == (3, 72)
+    # The same sample batched, colours per point as floats: the same logits.
+    batched = TensorDict(
+        {"obs": {"points": points[None], "colors": rgb.permute(1, 2, 0)[None].float() / 255, "low_dim": td["obs", "low_dim"][None]},
+         "instruction": ["pick up the cube"]},
+        batch_size=[1],
+    )  # fmt: skip
+    torch.testing.assert_close(module(batched)["q", "trans"][0], out["q", "trans"])
+
+
+def test_bad_inputs_raise_clear_errors():
+    cfg = tiny_config()
+    module = VoxelPolicyModule(VoxelPolicy(cfg))
+    td = make_batch(batch=2)
+    with pytest.raises(ValueError, match=r"missing key \('obs', 'points'\)"):
+        module(td.exclude(("obs", "points")))
+    with pytest.raises(ValueError, match="missing key 'instruction'"):
+        module(td.exclude("instruction"))
+    bad = td.clone()
+    bad["obs", "low_dim"] = torch.zeros(2, 7)
+    with pytest.raises(ValueError, match=r"'low_dim'\)? must be \(2, 4\), got \(2, 7\)"):
+        module(bad)
+    bad = td.clone()
+    bad["obs"] = TensorDict({**td["obs"].to_dict(), "colors": torch.zeros(2, 100, 3)}, batch_size=[2])
+    with pytest.raises(ValueError, match="colors"):
+        module(bad)
+    bad = td.exclude("instruction")
+    bad["instruction"] = NonTensorData(123)
+    with pytest.raises(ValueError, match="instruction"):
+        module(bad)
+    with pytest.raises(ValueError, match="voxel_size"):
+        tiny_config(voxel_size=18).validate()
+
+
+def test_decode_action_returns_voxel_centre_and_bins():
+    cfg = tiny_config()
+    b, v = 2, cfg.voxel_size
+    td = TensorDict(
+        {"q": {"trans": torch.zeros(b, v, v, v), "rot": torch.zeros(b, 3, 72), "grip": torch.tensor([[0.0, 1.0], [1.0, 0.0]]),
+               "collision": torch.tensor([[1.0, 0.0], [0.0, 1.0]])}},
+        batch_size=[b],
+    )  # fmt: skip
+    td["q", "trans"][0, 3, 4, 5] = 10.0
+    td["q", "trans"][1, 15, 0, 7] = 10.0
+    td["q", "rot"][:, :, 36] = 5.0  # identity rotation
+    out = decode_action(td, cfg.scene_bounds)
+    assert out["trans_idx"].tolist() == [[3, 4, 5], [15, 0, 7]]
+    assert out["gripper_open"].tolist() == [True, False]
+    assert out["ignore_collision"].tolist() == [False, True]
+    assert quaternion_geodesic_deg(out["quaternion"], torch.tensor([1.0, 0, 0, 0])).max() < 1e-3
+    # Encoding the decoded pose gives the same indices back.
+    enc = encode_keyframe_action(out["position"], out["quaternion"], out["gripper_open"], out["ignore_collision"],
+                                 cfg.scene_bounds, v)  # fmt: skip
+    assert torch.equal(enc["trans_idx"], out["trans_idx"]) and torch.equal(enc["rot_idx"], out["rot_idx"])
+    assert enc["grip"].tolist() == [1, 0]
+    assert as_env_action(out).shape == (b, 9)
+    with pytest.raises(ValueError, match="missing key"):
+        decode_action(td.exclude(("q", "rot")), cfg.scene_bounds)
+
+
+def test_config_is_a_frozen_dataclass():
+    cfg = PolicyConfig.cpu()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.voxel_size = 3
+    assert dataclasses.replace(cfg, voxel_size=48).voxel_size == 48
+
+
+def test_decode_action_on_an_unbatched_step():
+    cfg = tiny_config()
+    module = VoxelPolicyModule(VoxelPolicy(cfg)).eval()
+    td = make_batch(batch=1)[0]
+    out = decode_action(module(td), cfg.scene_bounds)
+    assert out.batch_size == () and out["position"].shape == (3,) and out["quaternion"].shape == (4,)
+    assert as_env_action(out).shape == (9,)

@@ -1,0 +1,51 @@
+import torch
+from imanip.objectives.action_loss import KeyframeActionLoss
+from imanip.training import DatasetSampler, StageTrainer, TrainConfig, load_policy, save_policy, steps_to_plateau
+from imanip.training.single import make_policy
+from synthetic_data import synthetic_dataset as _synthetic_dataset
+
+
+def _trainer(tmp_path, steps=6, name="ckpt.pt", seed=0):
+    torch.manual_seed(0)
+    module = make_policy("cpu", seed=0)
+    cfg = TrainConfig(steps=steps, batch_size=2, seed=seed, checkpoint_every=2, warmup_steps=2, progress=False)
+    return StageTrainer(module, [KeyframeActionLoss(module)], DatasetSampler([_synthetic_dataset()], seed=seed), cfg,
+                        checkpoint=tmp_path / name)
+
+
+def test_resume_mid_stage_reaches_the_same_weights(tmp_path):
+    full = _trainer(tmp_path, name="full.pt")
+    full.fit(resume=False)
+    part = _trainer(tmp_path, name="part.pt")
+    part.fit(resume=False, stop_after=3)  # "killed" after 3 steps (checkpoint at step 2)
+    resumed = _trainer(tmp_path, name="part.pt")
+    assert resumed.try_resume() and resumed.step == 2
+    resumed.fit(resume=False)
+    a = full.module.policy.state_dict()
+    b = resumed.module.policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a), "resumed training diverged"
+    assert full.history == resumed.history
+
+
+def test_policy_checkpoint_round_trip_after_growth(tmp_path):
+    module = make_policy("cpu", seed=0)
+    module.add_prompts(["a"])
+    module.extend(8)
+    save_policy(module, tmp_path / "p.pt", skills=["a"])
+    loaded, ckpt = load_policy(tmp_path / "p.pt")
+    assert ckpt["skills"] == ["a"]
+    sd = module.policy.state_dict()
+    assert all(torch.equal(v, loaded.policy.state_dict()[k]) for k, v in sd.items())
+
+
+def test_plateau_detection():
+    h = [10 - i for i in range(100)] + [0.5] * 200
+    assert 95 <= steps_to_plateau(h) <= 160
+    assert steps_to_plateau([1.0] * 10) == 10
+
+
+def test_bad_config_is_named():
+    import pytest
+
+    with pytest.raises(ValueError, match="optimizer"):
+        TrainConfig(optimizer="lion")
