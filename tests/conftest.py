@@ -15,6 +15,12 @@ def simulator():
     # one pays ~10 s to build it again: hold one for the whole test session.
     import sapien
 
-    keep_alive = sapien.render.RenderSystem()
+    keep_alive = sapien.render.RenderSystem("cuda" if _cuda() else "cpu")
     yield True
     del keep_alive
+
+
+def _cuda() -> bool:
+    import torch
+
+    return torch.cuda.is_available()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 
 def _cmd_doctor(args) -> int:
@@ -140,6 +141,58 @@ def _cmd_eval(args) -> int:
     return 0
 
 
+def _cmd_run(args) -> int:
+    from .doctor import SimulatorUnavailable
+    from .recipes import load_recipe, resolve_config
+
+    try:
+        recipe = load_recipe(args.recipe)
+        cfg = resolve_config(recipe, args.set or [])
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"imanip run: {exc}", file=sys.stderr)
+        return 1
+    out = args.out or f"runs/{Path(args.recipe).stem}_{cfg.get('budget', 'cpu')}"
+    try:
+        recipe.main(cfg, out, args.resume)
+    except SimulatorUnavailable as exc:
+        print(f"imanip run: {exc}", file=sys.stderr)
+        return 2
+    except (KeyError, ValueError, FileNotFoundError) as exc:
+        print(f"imanip run: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from .experiment import finish_run
+    from .report.compare import compare_runs, comparison_table, load_run
+    from .report.tables import markdown_report
+
+    try:
+        docs = [load_run(p) for p in args.runs]
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"imanip report: {exc}", file=sys.stderr)
+        return 1
+    if len(docs) == 1:
+        doc = docs[0]
+        if args.json:
+            print(json.dumps({k: v for k, v in doc.items() if k != "path"}))
+        else:
+            print(markdown_report(doc))
+        run_dir = Path(doc["path"]).parent
+        try:
+            finish_run(doc, run_dir)
+        except OSError:
+            pass  # a read-only run folder still gets its report on stdout
+        return 0
+    table = compare_runs(docs)
+    if args.json:
+        print(json.dumps(table))
+    else:
+        print(comparison_table(table))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="imanip", description="Skill-incremental learning for robotic manipulation")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -190,6 +243,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.add_argument("--video", default=None, help="folder for per-episode videos")
     p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("run", help="run a recipe (an experiment composed in Python)")
+    p.add_argument("recipe", help="a recipe file, e.g. recipes/quickstart.py")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a recipe setting (repeatable)")
+    p.add_argument("--out", default=None, help="experiment folder (default runs/<recipe>_<budget>)")
+    p.add_argument("--resume", action="store_true", help="continue the runs found in --out")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("report", help="report one run, or compare several")
+    p.add_argument("runs", nargs="+", help="run folders (or results.json files)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_report)
     return parser
 
 

@@ -73,6 +73,9 @@ class PolicyConfig:
     extension_dim: int = 8
     # numerics
     autocast: Optional[str] = "bfloat16"
+    # 3D convolutions on channels-last tensors run ~1.5x faster with oneDNN (CPU) and
+    # cuDNN; the layout changes no value.
+    channels_last: bool = True
 
     def __post_init__(self):
         from .voxelizer import bounds_tuple

@@ -125,6 +125,9 @@ class VoxelPolicy(nn.Module):
             hidden=cfg.head_hidden,
             rotation_bins=cfg.rotation_bins,
         )
+        if cfg.channels_last:
+            for conv_stack in (self.voxel_encoder, self.patchify, self.decoder):
+                conv_stack.to(memory_format=torch.channels_last_3d)
         self._growth: List[dict] = []
 
     # -- growth -------------------------------------------------------------------------
@@ -232,6 +235,8 @@ class VoxelPolicy(nn.Module):
             raise ValueError(f"VoxelPolicy: low_dim must be ({b}, {self.config.proprio_dim}), got {tuple(low_dim.shape)}")
         texts = _instructions_list(instructions, b)
         lang, lang_pad = self.language_encoder(texts)
+        if self.config.channels_last:
+            grid = grid.contiguous(memory_format=torch.channels_last_3d)
         with self._autocast(grid.device):
             feats = self.voxel_encoder(grid)
             tokens = self.patchify(feats)

@@ -1,0 +1,28 @@
+"""Quickstart: a small, real skill-incremental run (the README's main job).
+
+Two base skills, then one new skill (B2-1N1) with iManip: demos recorded by the scripted
+experts in the simulator, the voxel policy trained on them, each stage evaluated in
+closed loop. ``budget=cpu`` takes about a quarter of an hour on two CPU cores;
+``budget=smoke`` a few minutes (CI); ``budget=paper`` uses the paper's settings.
+
+    imanip run recipes/quickstart.py [--set budget=smoke] [--set methods=imanip,finetune]
+"""
+
+from imanip.experiment import EXPERIMENT_KEYS, run_experiment
+
+CONFIG = dict(
+    EXPERIMENT_KEYS,
+    scenario="B2-1N1",
+    skills=["open_drawer", "turn_tap", "slide_block"],
+    methods=["imanip"],
+)
+
+BUDGETS = {
+    "smoke": dict(demos=1, base_steps=10, steps=5, batch_size=2, warmup_steps=2, episodes=1, max_keyframes=4),
+    "cpu": dict(demos=10, base_steps=2500, steps=1200, batch_size=4, warmup_steps=100, episodes=10),
+    "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper"),
+}
+
+
+def main(config, out, resume=False):
+    return run_experiment(config, out, resume)

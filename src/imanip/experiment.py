@@ -1,0 +1,193 @@
+"""Experiments: demos recorded once and cached, methods run on a scenario, reports written.
+
+This is what recipes compose. A run directory per (method, seed) holds ``results.json``,
+``report.md``, ``plots/`` and ``logs/``; the experiment folder holds ``comparison.md``
+when several runs were made.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Optional
+
+#: keys every experiment understands (recipes add their own defaults on top)
+EXPERIMENT_KEYS = dict(
+    budget="cpu",
+    scenario="B5-5N1",
+    suite="paper",
+    skills=[],  # overrides the suite's order when given
+    methods=["imanip"],
+    seeds=[0],
+    demos=20,
+    steps=1000,
+    base_steps=2000,
+    batch_size=4,
+    lr=3e-4,
+    warmup_steps=100,
+    augment=True,
+    episodes=25,
+    max_keyframes=25,
+    policy="cpu",
+    data_dir="runs/data",
+    logger="csv",
+    per_keyframe=-1,  # -1: the method's own value; the same for the keys below
+    prompt_length=-1,
+    extend_dim=-1,
+    distill_weight=-1.0,
+    memory_fraction=-1.0,
+    selector="",
+    freeze="",
+)
+
+
+def log(msg: str) -> None:
+    print(f"[imanip] {msg}", file=sys.stderr, flush=True)
+
+
+def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0) -> dict:
+    """Record ``demos`` demos per skill once; later calls load them from ``data_dir``."""
+    from .data.dataset import KeyframeDataset
+    from .data.recording import record_skill
+
+    out = {}
+    for skill in skills:
+        path = Path(data_dir) / f"{skill}_{demos}demos_seed{seed}"
+        if (path / "meta.json").is_file():
+            out[skill] = KeyframeDataset.load(path)
+            continue
+        log(f"recording {demos} demos of {skill} -> {path}")
+        samples, meta, stats = record_skill(skill, demos, seed=seed)
+        KeyframeDataset(samples, meta).save(path)
+        log(f"  {json.dumps(stats.summary())}")
+        out[skill] = KeyframeDataset.load(path)
+    return out
+
+
+def sim_evaluator(episodes: int, max_keyframes: int = 25):
+    from .evaluation import evaluate_skills
+
+    def evaluate(module, skills):
+        res = evaluate_skills(module, skills, episodes, max_keyframes=max_keyframes)
+        return {s: r["success"] for s, r in res.items()}
+
+    return evaluate
+
+
+def make_logger(kind: str, out: Path, name: str):
+    if kind in ("", "none"):
+        return None
+    from torchrl.record.loggers import get_logger
+
+    if kind not in ("csv", "tensorboard", "wandb"):
+        raise ValueError(f"logger must be csv, tensorboard, wandb or none, got {kind!r}")
+    try:
+        return get_logger(kind, logger_name=str(out / "logs"), experiment_name=name)
+    except ImportError as exc:
+        raise ValueError(f"logger {kind!r} is not installed ({exc}); pip install 'imanip[logging]'") from exc
+
+
+def method_from(cfg: dict, name: str):
+    from .continual.methods import preset
+
+    method = preset(name)
+    changes = {}
+    for key in ("per_keyframe", "prompt_length", "extend_dim"):
+        if cfg.get(key, -1) >= 0:
+            changes[key] = int(cfg[key]) or (None if key == "prompt_length" else 0)
+    if cfg.get("distill_weight", -1) >= 0:
+        changes["distill_weight"] = float(cfg["distill_weight"])
+    if cfg.get("memory_fraction", -1) >= 0:
+        changes["memory_fraction"] = float(cfg["memory_fraction"])
+    if cfg.get("selector"):
+        changes["selector"] = None if cfg["selector"] == "none" else cfg["selector"]
+    if cfg.get("freeze"):
+        changes["freeze"] = cfg["freeze"] if "," not in cfg["freeze"] else tuple(cfg["freeze"].split(","))
+    if changes:
+        method = replace(method, **changes)
+        method.freeze_groups()  # refuse an unknown freezing policy now, not mid-run
+    return method
+
+
+def skill_order(cfg: dict) -> list[str]:
+    import imanip_envs
+    from imanip_envs.suites import SUITES
+
+    from .suite import Suite
+
+    if cfg.get("skills"):
+        order = list(cfg["skills"])
+    else:
+        suite = cfg.get("suite", "paper")
+        if suite in SUITES:
+            order = list(SUITES[suite].skills)
+        elif Path(suite).is_file():
+            order = list(Suite.from_json(suite).skills)
+        else:
+            raise ValueError(f"suite {suite!r}: not a known suite ({sorted(SUITES)}) nor a JSON file")
+    unknown = [s for s in order if s not in imanip_envs.SKILLS]
+    if unknown:
+        raise ValueError(f"skills {unknown} are not in the suite; known: {sorted(imanip_envs.SKILLS)}")
+    return order
+
+
+def finish_run(doc: dict, run_dir: Path) -> Path:
+    from .report.plots import write_plots
+    from .report.tables import markdown_report
+
+    report = run_dir / "report.md"
+    report.write_text(markdown_report(doc))
+    write_plots(doc, run_dir / "plots")
+    return report
+
+
+def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dict]:
+    """Run every method x seed of ``cfg`` on its scenario; returns the runs' results."""
+    from .continual import ContinualLearner, LearnerConfig, Scenario
+    from .report.compare import comparison_table, compare_runs
+    from .report.tables import success_table
+    from .training.trainer import TrainConfig
+
+    out = Path(out)
+    scenario = Scenario.parse(cfg["scenario"], skill_order(cfg))
+    methods = [method_from(cfg, m) for m in cfg["methods"]]
+    datasets = prepare_datasets(scenario.skills, int(cfg["demos"]), cfg["data_dir"])
+    docs = []
+    for method in methods:
+        for seed in cfg["seeds"]:
+            run_dir = out / f"{method.name}_seed{seed}"
+            if (run_dir / "results.json").is_file() and not (run_dir / "run.pt").exists():
+                raise ValueError(f"{run_dir}: holds results from another run; choose another --out")
+            done = run_dir / "run.pt"
+            if done.exists() and resume:
+                import torch
+
+                if torch.load(done, map_location="cpu", weights_only=False)["completed"] == len(scenario):
+                    docs.append(json.loads((run_dir / "results.json").read_text()))
+                    log(f"{run_dir}: already complete")
+                    continue
+            train = TrainConfig(
+                steps=int(cfg["steps"]), batch_size=int(cfg["batch_size"]), lr=float(cfg["lr"]),
+                warmup_steps=int(cfg["warmup_steps"]), augment=bool(cfg["augment"]), seed=int(seed),
+            )
+            lcfg = LearnerConfig(train=train, base_steps=int(cfg["base_steps"]), policy=cfg["policy"], seed=int(seed))
+            log(f"{method.name} seed {seed} on {scenario.spec}: {list(scenario.skills)}")
+            learner = ContinualLearner(
+                scenario, method, datasets, sim_evaluator(int(cfg["episodes"]), int(cfg["max_keyframes"])), run_dir,
+                lcfg, logger=make_logger(cfg.get("logger", "csv"), run_dir, f"{method.name}_seed{seed}"), log=log,
+            )
+            doc = learner.run(resume=resume)
+            doc["config"] = {k: v for k, v in cfg.items()}
+            (run_dir / "results.json").write_text(json.dumps(doc, indent=1))
+            report = finish_run(doc, run_dir)
+            print(f"\n{method.name} (seed {seed}) on {scenario.spec}\n")
+            print(success_table(doc))
+            print(f"\nreport: {report}")
+            docs.append(doc)
+    if len(docs) > 1:
+        table = comparison_table(compare_runs(docs))
+        (out / "comparison.md").write_text(table + "\n")
+        print("\n" + table + f"\n\ncomparison: {out / 'comparison.md'}")
+    return docs

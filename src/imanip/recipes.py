@@ -1,0 +1,78 @@
+"""Loading recipe files and applying ``--set key=value`` overrides.
+
+A recipe is a Python file with ``CONFIG`` (its defaults), ``BUDGETS`` (``smoke``, ``cpu``
+and ``paper`` presets that override CONFIG) and ``main(config, out, resume)``. Overrides
+are checked against the known keys and coerced to the type of the default.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+BUDGET_NAMES = ("smoke", "cpu", "paper")
+
+
+def load_recipe(path: str | Path):
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"recipe {path}: no such file")
+    spec = importlib.util.spec_from_file_location(f"imanip_recipe_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:  # noqa: BLE001 - a broken recipe is the user's file, say so
+        raise ValueError(f"recipe {path}: failed to load ({type(exc).__name__}: {exc})") from exc
+    for attr in ("CONFIG", "BUDGETS", "main"):
+        if not hasattr(module, attr):
+            raise ValueError(f"recipe {path}: defines no {attr} (a recipe needs CONFIG, BUDGETS and main)")
+    missing = [b for b in BUDGET_NAMES if b not in module.BUDGETS]
+    if missing:
+        raise ValueError(f"recipe {path}: BUDGETS lacks {missing}")
+    return module
+
+
+def _coerce(key: str, text: str, default):
+    try:
+        if isinstance(default, bool):
+            if text.lower() in ("1", "true", "yes", "on"):
+                return True
+            if text.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if isinstance(default, int):
+            return int(text)
+        if isinstance(default, float):
+            return float(text)
+        if isinstance(default, (list, tuple)):
+            items = [t.strip() for t in text.split(",") if t.strip()]
+            if default and isinstance(default[0], int):
+                return [int(t) for t in items]
+            return items
+        return text
+    except ValueError:
+        raise ValueError(f"--set {key}={text}: expected {type(default).__name__} (default {default!r})") from None
+
+
+def resolve_config(recipe, sets: list[str]) -> dict:
+    cfg = dict(recipe.CONFIG)
+    pairs = []
+    for item in sets:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected key=value")
+        key, value = item.split("=", 1)
+        pairs.append((key.strip(), value.strip()))
+    for key, value in pairs:
+        if key == "budget":
+            cfg["budget"] = value
+    budget = cfg.get("budget", "cpu")
+    if budget not in recipe.BUDGETS:
+        raise ValueError(f"--set budget={budget}: allowed budgets are {list(recipe.BUDGETS)}")
+    cfg.update(recipe.BUDGETS[budget])
+    for key, value in pairs:
+        if key == "budget":
+            continue
+        if key not in cfg:
+            raise ValueError(f"--set {key}: unknown key; allowed keys: {', '.join(sorted(cfg))}")
+        cfg[key] = _coerce(key, value, cfg[key])
+    return cfg

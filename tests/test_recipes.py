@@ -1,0 +1,61 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from imanip.recipes import load_recipe, resolve_config
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPES = sorted((ROOT / "recipes").glob("*.py"))
+
+
+@pytest.mark.parametrize("path", RECIPES, ids=lambda p: p.stem)
+def test_every_recipe_loads_with_every_budget(path):
+    recipe = load_recipe(path)
+    for budget in ("smoke", "cpu", "paper"):
+        cfg = resolve_config(recipe, [f"budget={budget}"])
+        assert cfg["budget"] == budget and cfg["methods"]
+
+
+def test_set_coerces_types_and_refuses_unknown_keys():
+    recipe = load_recipe(ROOT / "recipes" / "quickstart.py")
+    cfg = resolve_config(recipe, ["steps=7", "methods=finetune,imanip", "augment=false", "lr=0.001"])
+    assert cfg["steps"] == 7 and cfg["methods"] == ["finetune", "imanip"] and cfg["augment"] is False
+    with pytest.raises(ValueError, match="unknown key; allowed keys"):
+        resolve_config(recipe, ["stepz=7"])
+    with pytest.raises(ValueError, match="expected int"):
+        resolve_config(recipe, ["steps=many"])
+    with pytest.raises(ValueError, match="allowed budgets"):
+        resolve_config(recipe, ["budget=huge"])
+
+
+def test_run_refuses_bad_input_naming_it(tmp_path):
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "imanip.cli", "run", *args], capture_output=True, text=True)
+
+    out = run(str(ROOT / "recipes" / "quickstart.py"), "--set", "stepz=1")
+    assert out.returncode == 1 and "stepz" in out.stderr and "Traceback" not in out.stderr
+    bad = tmp_path / "bad.py"
+    bad.write_text("CONFIG = {}\n")
+    out = run(str(bad))
+    assert out.returncode == 1 and "defines no BUDGETS" in out.stderr
+    out = run(str(ROOT / "recipes" / "quickstart.py"), "--set", "scenario=B5-5N2", "--out", str(tmp_path / "o"))
+    assert out.returncode == 1 and "needs 15 skills" in out.stderr or "needs" in out.stderr
+
+
+@pytest.mark.sim
+def test_quickstart_smoke_end_to_end(simulator, tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "imanip.cli", "run", str(ROOT / "recipes" / "quickstart.py"), "--set", "budget=smoke",
+         "--set", f"data_dir={tmp_path / 'data'}", "--out", str(tmp_path / "run")],
+        capture_output=True, text=True,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "report:" in out.stdout and "| **All** |" in out.stdout
+    doc = json.loads((tmp_path / "run" / "imanip_seed0" / "results.json").read_text())
+    assert doc["scenario"] == "B2-1N1" and len(doc["stages"]) == 2
+    assert set(doc["stages"][1]["success"]) == {"open_drawer", "turn_tap", "slide_block"}
+    assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
+    assert (tmp_path / "run" / "imanip_seed0" / "report.md").is_file()
