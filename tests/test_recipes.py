@@ -8,7 +8,7 @@ import pytest
 from imanip.recipes import load_recipe, resolve_config
 
 ROOT = Path(__file__).resolve().parents[1]
-RECIPES = sorted((ROOT / "recipes").glob("*.py"))
+RECIPES = sorted(p for p in (ROOT / "recipes").glob("*.py") if not p.name.startswith("_"))
 
 
 @pytest.mark.parametrize("path", RECIPES, ids=lambda p: p.stem)
