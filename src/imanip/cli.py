@@ -120,7 +120,8 @@ def _cmd_eval(args) -> int:
 
     try:
         results = evaluate_skills(
-            module, skills, args.episodes, max_keyframes=args.max_keyframes, video_dir=args.video, progress=progress
+            module, skills, args.episodes, max_keyframes=args.max_keyframes, video_dir=args.video, progress=progress,
+            workers=args.workers,
         )
     except SimulatorUnavailable as exc:
         print(f"imanip eval: {exc}", file=sys.stderr)
@@ -130,8 +131,9 @@ def _cmd_eval(args) -> int:
         return 1
     finally:
         bar.close()
+    seconds = results.pop("_seconds", None)
     if args.json:
-        print(json.dumps(results))
+        print(json.dumps(dict(results, seconds=seconds)))
     else:
         print(f"{'skill':<18} {'success':>8} {'episodes':>9}")
         for skill, r in results.items():
@@ -242,6 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-keyframes", type=int, default=25)
     p.add_argument("--json", action="store_true")
     p.add_argument("--video", default=None, help="folder for per-episode videos")
+    p.add_argument("--workers", type=int, default=None, help="processes for the episodes (default: by core count)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("run", help="run a recipe (an experiment composed in Python)")

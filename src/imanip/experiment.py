@@ -66,12 +66,26 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0) ->
     return out
 
 
-def sim_evaluator(episodes: int, max_keyframes: int = 25):
+def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None):
+    from tqdm import tqdm
+
     from .evaluation import evaluate_skills
 
     def evaluate(module, skills):
-        res = evaluate_skills(module, skills, episodes, max_keyframes=max_keyframes)
-        return {s: r["success"] for s, r in res.items()}
+        bar = tqdm(total=episodes * len(skills), desc="evaluate", unit="ep", leave=False, file=sys.stderr)
+        done = {}
+
+        def progress(skill, n, ok):
+            done[skill] = n
+            bar.n = sum(done.values())
+            bar.set_postfix(skill=skill, ok=ok)
+            bar.refresh()
+
+        try:
+            res = evaluate_skills(module, skills, episodes, max_keyframes=max_keyframes, progress=progress, workers=workers)
+        finally:
+            bar.close()
+        return {s: r["success"] for s, r in res.items() if not s.startswith("_")}
 
     return evaluate
 

@@ -34,6 +34,57 @@ def policy_action(module, obs: TensorDict) -> torch.Tensor:
     return as_env_action(decode_action(out, cfg.scene_bounds, cfg.rotation_resolution))[0]
 
 
+def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: int, video_dir=None, progress=None):
+    """Episodes ``indices`` of one skill: [(index, success, keyframes, failure reason)]."""
+    import imanip_envs
+
+    from ..envs.maniskill_env import ManiSkillEnv
+
+    cls = imanip_envs.SKILLS[skill]
+    env = ManiSkillEnv(imanip_envs.env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes)
+    count = cls.num_variations()
+    out = []
+    try:
+        for i in indices:
+            td = env.reset(TensorDict({"seed": torch.tensor(seed_base + i), "variation": torch.tensor(i % count)}, []))
+            frames = [td["rgb"]]
+            n = 0
+            while not td["done"].item():
+                td = env.step(td.set("action", policy_action(module, td)))["next"]
+                frames.append(td["rgb"])
+                n += 1
+            ok = bool(td["success"].item())
+            reason = "" if ok else ("unreachable" if not td["reached"].item() else "not solved")
+            out.append((i, ok, n, reason))
+            if video_dir:
+                _save_video(frames, Path(video_dir) / f"{skill}_ep{i:03d}_{'ok' if ok else 'fail'}.mp4")
+            if progress is not None:
+                progress(skill, len(out), sum(o[1] for o in out))
+    finally:
+        env.close()
+    return out
+
+
+def _worker(policy_state, skill, indices, max_keyframes, seed_base):
+    import os
+
+    from ..training.checkpoint import build_policy
+
+    # Each worker is one of the machine's cores: no intra-op threads fighting each other.
+    torch.set_num_threads(1)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    module = build_policy(policy_state)
+    return skill, _run_episodes(module, skill, indices, max_keyframes, seed_base)
+
+
+def default_workers() -> int:
+    import os
+
+    # Rendering and physics are single-threaded; one process per pair of cores keeps the
+    # policy's forward pass its threads. Below four cores one process is faster.
+    return max(1, (os.cpu_count() or 1) // 2) if (os.cpu_count() or 1) >= 4 else 1
+
+
 def evaluate_skills(
     module,
     skills: Sequence[str],
@@ -42,54 +93,56 @@ def evaluate_skills(
     seed_base: int = EVAL_SEED_BASE,
     video_dir: Optional[str] = None,
     progress: Optional[Callable[[str, int, int], None]] = None,
+    workers: Optional[int] = None,
 ) -> dict:
-    """Success per skill: ``{skill: {"success": rate, "successes": k, "episodes": n, ...}}``."""
-    import imanip_envs
+    """Success per skill: ``{skill: {"success": rate, "successes": k, "episodes": n, ...}}``.
 
-    from ..envs.maniskill_env import ManiSkillEnv
+    With ``workers > 1`` the episodes are spread over processes (each loads the policy
+    and builds its own environments); the seeds, hence the results, do not change.
+    """
+    import imanip_envs
 
     if episodes <= 0:
         raise ValueError(f"evaluate: episodes must be positive, got {episodes}")
-    module.eval()
-    results = {}
     for skill in skills:
-        cls = imanip_envs.SKILLS.get(skill)
-        if cls is None:
+        if skill not in imanip_envs.SKILLS:
             raise KeyError(f"unknown skill {skill!r}; known skills: {', '.join(sorted(imanip_envs.SKILLS))}")
-        env = ManiSkillEnv(imanip_envs.env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes)
-        count = cls.num_variations()
-        successes, keyframes, statuses = 0, [], {}
-        t0 = time.perf_counter()
-        for i in range(episodes):
-            td = env.reset(
-                TensorDict({"seed": torch.tensor(seed_base + i), "variation": torch.tensor(i % count)}, [])
-            )
-            frames = [td["rgb"]]
-            n = 0
-            while not td["done"].item():
-                action = policy_action(module, td)
-                td = env.step(td.set("action", action))["next"]
-                frames.append(td["rgb"])
-                n += 1
-            ok = bool(td["success"].item())
-            successes += int(ok)
-            keyframes.append(n)
+    module.eval()
+    workers = default_workers() if workers is None else int(workers)
+    t0 = time.perf_counter()
+    per_skill: dict = {s: [] for s in skills}
+    if workers <= 1 or video_dir:
+        for skill in skills:
+            per_skill[skill] = _run_episodes(module, skill, range(episodes), max_keyframes, seed_base, video_dir, progress)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        from ..training.checkpoint import policy_state
+
+        state = policy_state(module)
+        chunks = [(s, list(range(episodes))[w::workers]) for s in skills for w in range(workers)]
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(_worker, state, s, idx, max_keyframes, seed_base) for s, idx in chunks if idx]
+            for fut in as_completed(futures):
+                skill, rows = fut.result()
+                per_skill[skill] += rows
+                if progress is not None:
+                    progress(skill, len(per_skill[skill]), sum(r[1] for r in per_skill[skill]))
+    results = {}
+    for skill, rows in per_skill.items():
+        rows.sort()
+        failures: dict = {}
+        for _, ok, _, reason in rows:
             if not ok:
-                reason = "unreachable" if not td["reached"].item() else "not solved"
-                statuses[reason] = statuses.get(reason, 0) + 1
-            if video_dir:
-                _save_video(frames, Path(video_dir) / f"{skill}_ep{i:03d}_{'ok' if ok else 'fail'}.mp4")
-            if progress is not None:
-                progress(skill, i + 1, successes)
-        env.close()
+                failures[reason] = failures.get(reason, 0) + 1
+        successes = sum(r[1] for r in rows)
         results[skill] = dict(
-            success=successes / episodes,
-            successes=successes,
-            episodes=episodes,
-            keyframes_mean=sum(keyframes) / len(keyframes),
-            failures=statuses,
-            seconds=round(time.perf_counter() - t0, 2),
+            success=successes / episodes, successes=successes, episodes=episodes,
+            keyframes_mean=sum(r[2] for r in rows) / len(rows), failures=failures,
+            per_episode=[bool(r[1]) for r in rows],
         )
+    results["_seconds"] = round(time.perf_counter() - t0, 2)
     return results
 
 
