@@ -1,34 +1,16 @@
 import numpy as np
 import pytest
 import torch
-from tensordict import TensorDict
 
 from imanip.envs import ManiSkillEnv
+
+from skill_helpers import mean_colour, pixel, reset, rgbd_env_fixture, run_expert
 
 pytestmark = pytest.mark.sim
 
 ENV_ID = "imanip/CloseJar-v1"
 
-
-def _project(td, point):
-    cam2world = td["extrinsics"].cpu().numpy().astype(np.float64)
-    k = td["intrinsics"].cpu().numpy().astype(np.float64)
-    cam = np.linalg.inv(cam2world) @ np.append(point, 1.0)
-    uv = k @ cam[:3]
-    return np.round(uv[:2] / uv[2]).astype(int)
-
-
-def _patch(td, point, r=1):
-    u, v = _project(td, point)
-    img = td["rgb"].permute(1, 2, 0).cpu().numpy().astype(np.float64) / 255.0
-    return img[v - r : v + r + 1, u - r : u + r + 1].reshape(-1, 3).mean(0)
-
-
-@pytest.fixture(scope="module")
-def rgbd_env(simulator):
-    env = ManiSkillEnv(ENV_ID, obs_mode="rgbd", action_mode="keyframe")
-    yield env
-    env.close()
+rgbd_env = rgbd_env_fixture(ENV_ID)
 
 
 def _target_jar_point(env):
@@ -42,11 +24,11 @@ def test_every_colour_renders_on_the_target_jar(rgbd_env):
     env = rgbd_env
     patches = {}
     for v, name in enumerate(COLOR_NAMES):
-        td = env.reset(TensorDict({"seed": torch.tensor(3), "variation": torch.tensor(v)}, []))
+        td = reset(env, 3, v)
         assert td["instruction"] == f"close the {name} jar"
         assert env.base.colors[env.base.target_index] == name
         assert env.base.colors[1 - env.base.target_index] != name
-        patches[name] = _patch(td, _target_jar_point(env))
+        patches[name] = mean_colour(td, _target_jar_point(env)) / 255.0
     # The renderer's response is monotonic but not linear: check what it must preserve. A
     # channel the colour lacks stays dark, a channel it has lights up, and brighter channels
     # of the colour render brighter.
@@ -70,10 +52,10 @@ def test_jars_and_lid_are_visible_and_apart(rgbd_env):
 
     env = rgbd_env
     for seed in range(3):
-        td = env.reset(TensorDict({"seed": torch.tensor(seed)}, []))
+        td = reset(env, seed)
         points = [j.pose.p[0].cpu().numpy() for j in env.base.jars] + [env.base.lid.pose.p[0].cpu().numpy()]
         for p in points:
-            u, v = _project(td, p)
+            u, v = pixel(td, p)
             assert 0 <= u < 128 and 0 <= v < 128
         xy = np.array([p[:2] for p in points])
         d = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(3)
@@ -84,11 +66,7 @@ def test_jars_and_lid_are_visible_and_apart(rgbd_env):
 def test_expert_closes_the_named_jar_only(simulator):
     env = ManiSkillEnv(ENV_ID, obs_mode="state", action_mode="keyframe")
     for seed, v in [(7, 5), (8, 16)]:
-        td = env.reset(TensorDict({"seed": torch.tensor(seed), "variation": torch.tensor(v)}, []))
-        for wp in env.base.expert():
-            td = env.step(td.set("action", torch.from_numpy(wp.as_action())))["next"]
-            if td["done"].item():
-                break
+        td, _ = run_expert(env, reset(env, seed, v))
         assert td["success"].item()
         lid = env.base.lid.pose.p[0].cpu().numpy()
         other = env.base.jars[1 - env.base.target_index].pose.p[0].cpu().numpy()
@@ -103,7 +81,7 @@ def test_lid_on_the_wrong_jar_fails(simulator):
     from imanip_envs.close_jar import LID_SEATED_Z
 
     env = ManiSkillEnv(ENV_ID, obs_mode="state", action_mode="keyframe")
-    env.reset(TensorDict({"seed": torch.tensor(2)}, []))
+    reset(env, 2)
     base = env.base
     for index, expected in ((1 - base.target_index, False), (base.target_index, True)):
         jar = base.jars[index].pose.p[0].cpu().numpy()

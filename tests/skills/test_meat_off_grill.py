@@ -1,32 +1,21 @@
-import numpy as np
 import pytest
 import torch
-from tensordict import TensorDict
 
 from imanip.envs import ManiSkillEnv
+
+from skill_helpers import mean_colour, pixel, reset, run_expert
 
 pytestmark = pytest.mark.sim
 
 ENV_ID = "imanip/MeatOffGrill-v1"
 
 
-def _project(td, point):
-    cam2world = td["extrinsics"].cpu().numpy().astype(np.float64)
-    k = td["intrinsics"].cpu().numpy().astype(np.float64)
-    cam = np.linalg.inv(cam2world) @ np.append(point, 1.0)
-    uv = k @ cam[:3]
-    return np.round(uv[:2] / uv[2]).astype(int)
-
-
 def test_each_category_takes_its_own_item(simulator):
     env = ManiSkillEnv(ENV_ID, obs_mode="state", action_mode="keyframe")
     for v, item in enumerate(["chicken", "steak"]):
-        td = env.reset(TensorDict({"seed": torch.tensor(6), "variation": torch.tensor(v)}, []))
+        td = reset(env, 6, v)
         assert td["instruction"] == f"take the {item} off the grill"
-        for wp in env.base.expert():
-            td = env.step(td.set("action", torch.from_numpy(wp.as_action())))["next"]
-            if td["done"].item():
-                break
+        td, _ = run_expert(env, td)
         assert td["success"].item()
         other = "steak" if item == "chicken" else "chicken"
         assert bool(env.base.on_table_beside(item)) and bool(env.base.on_grill(other))
@@ -37,13 +26,13 @@ def test_both_items_are_visible_and_look_different(simulator):
     """Chicken renders golden (green about as strong as red), steak red (green much weaker)."""
     env = ManiSkillEnv(ENV_ID, obs_mode="rgbd", action_mode="keyframe")
     for seed in range(3):
-        td = env.reset(TensorDict({"seed": torch.tensor(seed)}, []))
-        img = td["rgb"].permute(1, 2, 0).cpu().numpy().astype(np.float64)
+        td = reset(env, seed)
         ratios = {}
         for name, actor in env.base.items.items():
-            u, v = _project(td, actor.pose.p[0].cpu().numpy())
+            point = actor.pose.p[0].cpu().numpy()
+            u, v = pixel(td, point)
             assert 0 <= u < 128 and 0 <= v < 128
-            r, g, _ = img[v - 1 : v + 2, u - 1 : u + 2].reshape(-1, 3).mean(0)
+            r, g, _ = mean_colour(td, point)
             ratios[name] = g / r
         assert ratios["chicken"] > 0.75 and ratios["steak"] < 0.6, ratios
         assert bool(env.base.on_grill("chicken")) and bool(env.base.on_grill("steak"))
@@ -65,7 +54,7 @@ def test_taking_the_wrong_item_fails(simulator):
     from imanip_envs.meat_off_grill import ITEM_REST_Z
 
     env = ManiSkillEnv(ENV_ID, obs_mode="state", action_mode="keyframe")
-    env.reset(TensorDict({"seed": torch.tensor(1), "variation": torch.tensor(0)}, []))
+    reset(env, 1, 0)
     base = env.base
     g = base.grill.pose.p[0].cpu().numpy()
     p = torch.tensor([[g[0] - 0.2, g[1], ITEM_REST_Z["steak"]]], dtype=torch.float32)

@@ -1,63 +1,27 @@
 import numpy as np
 import pytest
-import torch
-from tensordict import TensorDict
 
 from imanip.envs import ManiSkillEnv
-from imanip_envs.colors import COLORS
 from imanip_envs.slide_block import TARGET_COLORS, TARGET_HALF
+
+from skill_helpers import looks_like, mean_colour, reset, rgbd_env_fixture, run_expert, window_fits
 
 pytestmark = pytest.mark.sim
 
 ENV_ID = "imanip/SlideBlock-v1"
 
-
-# SAPIEN frees its render context with the last scene that used it, and rebuilding it costs
-# ~10 s of shader compilation on the CPU renderer: one handle held for the whole process
-# keeps every later rgbd environment's first frame fast.
-_RENDER_CONTEXT = []
+rgbd_env = rgbd_env_fixture(ENV_ID)
 
 
-@pytest.fixture(scope="module")
-def front_env(simulator):
-    import sapien
-
-    env = ManiSkillEnv(ENV_ID, obs_mode="rgbd", action_mode="keyframe")
-    if not _RENDER_CONTEXT:
-        _RENDER_CONTEXT.append(sapien.render.RenderSystem())
-    yield env
-    env.close()
-
-
-def _pixel(td, point):
-    """The mean colour of the 3x3 pixels around a world point's projection."""
-    world2cam = np.linalg.inv(td["extrinsics"].numpy().astype(np.float64))
-    cam = world2cam[:3, :3] @ np.asarray(point, dtype=np.float64) + world2cam[:3, 3]
-    u, v, w = td["intrinsics"].numpy().astype(np.float64) @ cam
-    col, row = int(round(u / w)), int(round(v / w))
-    img = td["rgb"].numpy().astype(np.float64)
-    assert 1 <= row < img.shape[1] - 1 and 1 <= col < img.shape[2] - 1, "point outside the image"
-    return img[:, row - 1 : row + 2, col - 1 : col + 2].reshape(3, -1).mean(axis=1)
-
-
-def _looks_like(rgb, name):
-    """Channels that are off in the named colour render dark, channels fully on render bright."""
-    for channel, value in zip(rgb, COLORS[name][:3]):
-        if value == 0.0 and channel > 60:
-            return False
-        if value == 1.0 and channel < 200:
-            return False
-    return True
-
-
-def test_all_four_targets_visible_in_their_colours(front_env):
-    env = front_env
+def test_all_four_targets_visible_in_their_colours(rgbd_env):
+    env = rgbd_env
     layouts = []
     for seed in (0, 1):
-        td = env.reset(TensorDict({"seed": torch.tensor(seed)}, []))
+        td = reset(env, seed)
         for name, square in zip(TARGET_COLORS, env.base.targets):
             p = square.pose.p[0].numpy()
-            assert _looks_like(_pixel(td, p), name), name
+            assert window_fits(td, p), "point outside the image"
+            assert looks_like(mean_colour(td, p), name, half_tones=False), name
         layouts.append(np.stack([s.pose.p[0, :2].numpy() for s in env.base.targets]))
     assert not np.allclose(layouts[0], layouts[1], atol=0.02), "the layout is randomised"
 
@@ -65,12 +29,13 @@ def test_all_four_targets_visible_in_their_colours(front_env):
 def test_each_colour_slides_the_block_onto_its_own_target(simulator):
     env = ManiSkillEnv(ENV_ID, obs_mode="state", action_mode="keyframe")
     for v, name in enumerate(TARGET_COLORS):
-        td = env.reset(TensorDict({"seed": torch.tensor(7), "variation": torch.tensor(v)}, []))
+        td = reset(env, 7, v)
         assert td["instruction"] == f"slide the block to {name} target"
         start_z = env.base.block.pose.p[0, 2].item()
-        for wp in env.base.expert():
-            assert not wp.gripper_open, "the block is pushed with closed fingers, never grasped"
-            td = env.step(td.set("action", torch.from_numpy(wp.as_action())))["next"]
+        td, waypoints = run_expert(env, td, stop_at_done=False)
+        assert not any(wp.gripper_open for wp in waypoints), (
+            "the block is pushed with closed fingers, never grasped"
+        )
         assert td["success"].item(), name
         block = env.base.block.pose.p[0].numpy()
         assert abs(block[2] - start_z) < 0.005, "the block slid, it was not lifted"

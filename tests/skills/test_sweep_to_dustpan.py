@@ -1,45 +1,23 @@
 import numpy as np
 import pytest
-import torch
-from tensordict import TensorDict
 
 from imanip.envs import ManiSkillEnv
 from imanip_envs.sweep_to_dustpan import MIN_INSIDE, N_DIRT, SIZES
+
+from skill_helpers import project, reset, rgbd_env_fixture, run_expert
 
 pytestmark = pytest.mark.sim
 
 ENV_ID = "imanip/SweepToDustpan-v1"
 
-
-# SAPIEN frees its render context with the last scene that used it, and rebuilding it costs
-# ~10 s of shader compilation on the CPU renderer: one handle held for the whole process
-# keeps every later rgbd environment's first frame fast.
-_RENDER_CONTEXT = []
-
-
-@pytest.fixture(scope="module")
-def front_env(simulator):
-    import sapien
-
-    env = ManiSkillEnv(ENV_ID, obs_mode="rgbd", action_mode="keyframe")
-    if not _RENDER_CONTEXT:
-        _RENDER_CONTEXT.append(sapien.render.RenderSystem())
-    yield env
-    env.close()
-
-
-def _column(td, point):
-    world2cam = np.linalg.inv(td["extrinsics"].numpy().astype(np.float64))
-    cam = world2cam[:3, :3] @ np.asarray(point, dtype=np.float64) + world2cam[:3, 3]
-    u, _, w = td["intrinsics"].numpy().astype(np.float64) @ cam
-    return u / w
+rgbd_env = rgbd_env_fixture(ENV_ID)
 
 
 def _pan_pixels(td, base):
     """Per dustpan: its blue pixels' count and topmost image row (the pans are the only blue)."""
     r, g, b = td["rgb"].numpy().astype(np.int32)
     mask = (b > r + 40) & (b > g + 20)
-    cols = {s: _column(td, base.pans[s].pose.p[0].numpy()) for s in SIZES}
+    cols = {s: project(td, base.pans[s].pose.p[0].numpy())[0] for s in SIZES}
     split = (cols["short"] + cols["tall"]) / 2
     side = np.arange(mask.shape[1])[None, :] < split
     out = {}
@@ -50,12 +28,12 @@ def _pan_pixels(td, base):
     return out
 
 
-def test_tall_dustpan_stands_out_in_the_image(front_env):
-    env = front_env
+def test_tall_dustpan_stands_out_in_the_image(rgbd_env):
+    env = rgbd_env
     sides = set()
     for seed in range(4):
         for v, size in enumerate(SIZES):
-            td = env.reset(TensorDict({"seed": torch.tensor(seed), "variation": torch.tensor(v)}, []))
+            td = reset(env, seed, v)
             assert td["instruction"] == f"sweep dirt to the {size} dustpan"
             assert env.base.pan is env.base.pans[size]
             pix = _pan_pixels(td, env.base)
@@ -68,11 +46,10 @@ def test_tall_dustpan_stands_out_in_the_image(front_env):
 def test_dirt_goes_into_the_named_dustpan_only(simulator):
     env = ManiSkillEnv(ENV_ID, obs_mode="state", action_mode="keyframe")
     for v, size in enumerate(SIZES):
-        td = env.reset(TensorDict({"seed": torch.tensor(11), "variation": torch.tensor(v)}, []))
+        td = reset(env, 11, v)
         other = env.base.pans[SIZES[1 - v]]
         assert env.base.dirt_inside() == 0 and env.base.dirt_inside(other) == 0
-        for wp in env.base.expert():
-            td = env.step(td.set("action", torch.from_numpy(wp.as_action())))["next"]
+        td, _ = run_expert(env, td, stop_at_done=False)
         assert td["success"].item(), size
         assert MIN_INSIDE <= env.base.dirt_inside() <= N_DIRT
         assert env.base.dirt_inside(other) == 0
