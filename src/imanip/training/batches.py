@@ -82,16 +82,22 @@ class DatasetSampler:
 
     def gather(self, flat: torch.Tensor) -> tuple[TensorDict, list[str]]:
         which = torch.searchsorted(self.offsets, flat, right=True) - 1
-        rows, texts = [], []
-        for i, ds_idx in zip(flat.tolist(), which.tolist()):
+        parts, texts, order = [], [], []
+        # One indexed read per dataset (memory-mapped storage is slow per row).
+        for ds_idx in which.unique().tolist():
+            pos = torch.nonzero(which == ds_idx).squeeze(-1)
             ds = self.datasets[ds_idx]
-            local = i - int(self.offsets[ds_idx])
-            row = ds.data[local].exclude("index") if "index" in ds.data.keys() else ds.data[local]
-            row = row.to_tensordict() if hasattr(row, "to_tensordict") else row
-            row.set("skill_id", torch.tensor(self.skill_ids[ds_idx]))
-            rows.append(row)
-            texts.append(ds.instructions_for(row.get("episode"))[0])
-        return torch.stack(rows), texts
+            rows = ds.data[flat[pos] - self.offsets[ds_idx]]
+            rows = rows.exclude("index") if "index" in rows.keys() else rows
+            rows = rows.to_tensordict() if hasattr(rows, "to_tensordict") else rows
+            rows.set("skill_id", torch.full((len(pos),), self.skill_ids[ds_idx], dtype=torch.long))
+            parts.append(rows)
+            texts += ds.instructions_for(rows.get("episode"))
+            order.append(pos)
+        batch = torch.cat(parts) if len(parts) > 1 else parts[0]
+        inverse = torch.empty(len(flat), dtype=torch.long)
+        inverse[torch.cat(order)] = torch.arange(len(flat))
+        return batch[inverse], [texts[i] for i in inverse.tolist()]
 
     def state_dict(self) -> dict:
         return {"generator": self.generator.get_state()}
