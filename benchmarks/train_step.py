@@ -164,7 +164,10 @@ def bench_paper(timeout: float) -> dict:
     }
     try:
         proc = subprocess.run(
-            [sys.executable, __file__, "--paper-child"], capture_output=True, text=True, timeout=timeout
+            [sys.executable, __file__, "--paper-child", "--threads", str(torch.get_num_threads())],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
         )
         stdout, status = proc.stdout, "ok" if proc.returncode == 0 else f"exit {proc.returncode}"
         if proc.returncode != 0:
@@ -185,8 +188,11 @@ def main(argv=None) -> None:
     parser.add_argument("--no-paper", dest="paper", action="store_false")
     parser.add_argument("--paper-timeout", type=float, default=300.0, help="seconds allowed for the paper child")
     parser.add_argument("--seconds", type=float, default=10.0, help="timed seconds per cpu measurement")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--paper-child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     if args.paper_child:
         paper_child()
         return

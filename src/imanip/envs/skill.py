@@ -175,7 +175,10 @@ def set_color(entity, rgba) -> None:
     rgba = list(rgba) + [1.0] * (4 - len(rgba))
     objs = getattr(entity, "_objs", [entity])
     for obj in objs:
-        comp = obj.find_component_by_type(sapien.render.RenderBodyComponent)
+        # Actors hand out entities; articulation links hand out physx components whose
+        # render body sits on their entity.
+        holder = obj if hasattr(obj, "find_component_by_type") else obj.entity
+        comp = holder.find_component_by_type(sapien.render.RenderBodyComponent)
         if comp is None:
             continue
         for shape in comp.render_shapes:
