@@ -22,14 +22,19 @@ def test_each_placement_opens_its_own_drawer(simulator):
 
 
 def test_placements_look_different(simulator):
-    """The target drawer's handle sits at a different image height per placement."""
-    env = ManiSkillEnv("imanip/OpenDrawer-v1", obs_mode="rgbd", action_mode="keyframe")
-    tops = []
-    for v in range(3):
-        env.reset(TensorDict({"seed": torch.tensor(2), "variation": torch.tensor(v)}, []))
-        from imanip_envs.cabinet import handle_world_pose
+    """The named drawer's handle is in view, higher in the image for a higher drawer, and
+    dark handle pixels are where the projection puts it."""
+    from imanip_envs.cabinet import handle_world_pose
+    from skill_helpers import mean_colour, pixel
 
+    env = ManiSkillEnv("imanip/OpenDrawer-v1", obs_mode="rgbd", action_mode="keyframe")
+    rows = []
+    for v in range(3):
+        td = env.reset(TensorDict({"seed": torch.tensor(2), "variation": torch.tensor(v)}, []))
         p, _ = handle_world_pose(env.base.cabinet, v)
-        tops.append(p[2])
-    assert tops[0] < tops[1] < tops[2]
+        col, row = pixel(td, p)
+        assert 0 <= col < 128 and 0 <= row < 128, "the target handle is in the front image"
+        assert mean_colour(td, p, r=0).max() < 90, "the handle is dark against the wood"
+        rows.append(row)
+    assert rows[0] > rows[1] > rows[2]  # image rows grow downwards
     env.close()
