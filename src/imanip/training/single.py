@@ -56,7 +56,8 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=3e-4, see
     summary = dict(
         out=str(out), skills=skills, steps=result.steps, final_loss=round(result.final_loss, 4),
         steps_to_plateau=result.steps_to_plateau, seconds=round(time.perf_counter() - t, 1),
-        steps_per_s=round((result.steps) / max(result.seconds, 1e-9), 2) if result.seconds else None,
+        steps_run=result.steps_run,
+        steps_per_s=round(result.steps_run / max(result.seconds, 1e-9), 2) if result.steps_run else None,
         trainable_params=sum(p.numel() for p in module.parameters() if p.requires_grad),
         total_params=sum(p.numel() for p in module.parameters()),
     )

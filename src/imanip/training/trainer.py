@@ -59,6 +59,8 @@ class TrainResult:
     final_loss: float
     steps_to_plateau: int
     history: list = field(repr=False, default_factory=list)
+    #: steps taken by this call (fewer than ``steps`` after a resume)
+    steps_run: int = 0
 
 
 def steps_to_plateau(history: Sequence[float], window: int = 50, tolerance: float = 0.05) -> int:
@@ -251,4 +253,5 @@ class StageTrainer:
             final_loss=float(np.mean(self.history[-50:])) if self.history else float("nan"),
             steps_to_plateau=steps_to_plateau(self.history),
             history=self.history,
+            steps_run=self.step - start,
         )
