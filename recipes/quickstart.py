@@ -2,7 +2,7 @@
 
 Two base skills, then one new skill (B2-1N1) with iManip: demos recorded by the scripted
 experts in the simulator, the voxel policy trained on them, each stage evaluated in
-closed loop. ``budget=cpu`` takes about a quarter of an hour on two CPU cores;
+closed loop. ``budget=cpu`` took 19 min 41 s here (two CPU cores, one of them busy);
 ``budget=smoke`` a few minutes (CI); ``budget=paper`` uses the paper's settings.
 
     imanip run recipes/quickstart.py [--set budget=smoke] [--set methods=imanip,finetune]
