@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 import sapien
 
+from imanip.envs.geometry import quat_rotate
+
 PLACEMENTS = ("bottom", "middle", "top")
 WIDTH, DEPTH = 0.26, 0.20  # along local x, y
 DRAWER_H = 0.075
@@ -92,21 +94,9 @@ def build_cabinet(scene, name: str = "cabinet"):
     return builder.build(name=name, fix_root_link=True)
 
 
-def _rotate(q, v):
-    w, x, y, z = q
-    r = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    return r @ np.asarray(v, dtype=np.float64)
-
-
 def pull_direction(cabinet) -> np.ndarray:
     q = cabinet.pose.q[0].cpu().numpy().astype(np.float64)
-    return _rotate(q, [0.0, -1.0, 0.0])
+    return quat_rotate(q, [0.0, -1.0, 0.0])
 
 
 def handle_world_pose(cabinet, index: int) -> tuple[np.ndarray, np.ndarray]:
@@ -115,7 +105,7 @@ def handle_world_pose(cabinet, index: int) -> tuple[np.ndarray, np.ndarray]:
     p = link.pose.p[0].cpu().numpy().astype(np.float64)
     front_y = -DEPTH / 2 + WALL / 2
     cab_q = cabinet.pose.q[0].cpu().numpy().astype(np.float64)
-    return p + _rotate(cab_q, [0.0, front_y - HANDLE_OUT, 0.0]), pull_direction(cabinet)
+    return p + quat_rotate(cab_q, [0.0, front_y - HANDLE_OUT, 0.0]), pull_direction(cabinet)
 
 
 def drawer_link(cabinet, index: int):
@@ -127,11 +117,11 @@ def to_drawer_frame(cabinet, index: int, point) -> np.ndarray:
     link = drawer_link(cabinet, index)
     p = link.pose.p[0].cpu().numpy().astype(np.float64)
     w, x, y, z = link.pose.q[0].cpu().numpy().astype(np.float64)
-    return _rotate((w, -x, -y, -z), np.asarray(point, dtype=np.float64) - p)
+    return quat_rotate((w, -x, -y, -z), np.asarray(point, dtype=np.float64) - p)
 
 
 def drawer_to_world(cabinet, index: int, local) -> np.ndarray:
     link = drawer_link(cabinet, index)
     p = link.pose.p[0].cpu().numpy().astype(np.float64)
     q = link.pose.q[0].cpu().numpy().astype(np.float64)
-    return p + _rotate(q, local)
+    return p + quat_rotate(q, local)

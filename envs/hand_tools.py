@@ -16,7 +16,7 @@ import torch
 
 from mani_skill.utils.structs.pose import Pose
 
-from imanip.envs.geometry import axis_angle_quat
+from imanip.envs.geometry import axis_angle_quat, quat_yaw
 
 # Target squares are drawn a hair above the table so the table's own texture never
 # z-fights with them in the front camera.
@@ -89,8 +89,7 @@ def sapien_pose(entity) -> sapien.Pose:
 
 def yaw_of(entity) -> float:
     """The heading of an actor's local x axis in the table plane."""
-    w, x, y, z = entity.pose.q[0].detach().cpu().numpy().astype(np.float64)
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return quat_yaw(entity.pose.q[0].detach().cpu().numpy())
 
 
 def to_local(entity, point) -> np.ndarray:

@@ -24,7 +24,9 @@ import torch
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.pose import Pose
 
-from imanip.envs.skill import SkillEnv, Waypoint, grasp_quat
+from imanip.envs.geometry import quat_yaw
+
+from imanip.envs.skill import SkillEnv, Waypoint, grasp_quat, yaw_quat
 
 ITEMS = ("chicken", "steak")
 
@@ -98,15 +100,6 @@ def build_steak(scene, name: str = "steak"):
     return builder.build(name=name)
 
 
-def _yaw_q(yaw: float) -> list[float]:
-    return [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
-
-
-def _yaw_of(q: np.ndarray) -> float:
-    w, x, y, z = q
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-
-
 def _rotate_z(angle: float, v) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
@@ -137,7 +130,7 @@ class MeatOffGrillEnv(SkillEnv):
         self.grill.set_pose(
             Pose.create_from_pq(
                 torch.from_numpy(np.asarray([[gx, gy, 0.0]], dtype=np.float32)),
-                torch.from_numpy(np.asarray([_yaw_q(self.grill_yaw)], dtype=np.float32)),
+                torch.from_numpy(np.asarray([yaw_quat(self.grill_yaw)], dtype=np.float32)),
             )
         )
         chicken_side = 1.0 if rng.rand() < 0.5 else -1.0
@@ -150,7 +143,7 @@ class MeatOffGrillEnv(SkillEnv):
             actor.set_pose(
                 Pose.create_from_pq(
                     torch.from_numpy(np.asarray([p], dtype=np.float32)),
-                    torch.from_numpy(np.asarray([_yaw_q(yaw)], dtype=np.float32)),
+                    torch.from_numpy(np.asarray([yaw_quat(yaw)], dtype=np.float32)),
                 )
             )
             actor.set_linear_velocity(torch.zeros((1, 3)))
@@ -188,7 +181,7 @@ class MeatOffGrillEnv(SkillEnv):
         item_p, item_q = self.pose_of(self.items[self.target])
         # The fingers close across the item's short side: along its local x, which is the
         # grasp_quat's finger axis (-y) turned by the item's yaw plus a quarter turn.
-        yaw = _yaw_of(item_q) + np.pi / 2
+        yaw = quat_yaw(item_q) + np.pi / 2
         q = grasp_quat(yaw)
         grasp = item_p.copy()
         above = np.array([grasp[0], grasp[1], LIFT_Z])

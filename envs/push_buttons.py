@@ -31,7 +31,7 @@ import torch
 from mani_skill.utils.registration import register_env
 
 from imanip.envs.geometry import axis_angle_quat
-from imanip.envs.skill import SkillEnv, Waypoint, grasp_quat
+from imanip.envs.skill import SkillEnv, Waypoint, grasp_quat, set_color
 
 from .colors import COLOR_NAMES, COLORS
 from .toy_blocks import place, sample_apart
@@ -67,20 +67,6 @@ def _button_colors(variation: int) -> tuple[list[str], int]:
     a = variation % len(COLOR_NAMES)
     names = [COLOR_NAMES[(a + k) % len(COLOR_NAMES)] for k in ORDINAL_OFFSETS]
     return names, 1 + variation % NUM_BUTTONS
-
-
-def set_link_color(link, rgba) -> None:
-    """Recolour an articulation link in place.
-
-    ``imanip.envs.skill.set_color`` looks for the render body on the physx component
-    itself, which holds for actors but not for links (their render body sits on the
-    component's entity).
-    """
-    for obj in link._objs:
-        comp = obj.entity.find_component_by_type(sapien.render.RenderBodyComponent)
-        for shape in comp.render_shapes:
-            for part in getattr(shape, "parts", [shape]):
-                part.material.set_base_color(list(rgba))
 
 
 def build_button(scene, name: str):
@@ -185,7 +171,7 @@ class PushButtonsEnv(SkillEnv):
             place(button, xy[k, 0], xy[k, 1], 0.0, rng.uniform(0, np.pi / 2))
             button.set_qpos(torch.zeros((1, 1)))
             button.set_qvel(torch.zeros((1, 1)))
-            set_link_color(self.caps[k], COLORS[self.button_colors[k]])
+            set_color(self.caps[k], COLORS[self.button_colors[k]])
         # Button indices to press, in order.
         self.targets = [self.button_colors.index(c) for c in self.sequence_of(params)]
         self.pressed_order = []

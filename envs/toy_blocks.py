@@ -9,6 +9,7 @@ import torch
 from mani_skill.utils.structs.pose import Pose
 
 from imanip.envs.geometry import axis_angle_quat
+from imanip.envs.geometry import quat_yaw as yaw_of  # noqa: F401 - the skills import it from here
 from imanip.envs.skill import ROBOT_BASE
 
 # Beyond this horizontal distance from the base the Panda's top-down grasps near the
@@ -37,12 +38,6 @@ def place(actor, x: float, y: float, z: float, yaw: float = 0.0) -> None:
     if hasattr(actor, "set_linear_velocity"):
         actor.set_linear_velocity(torch.zeros((1, 3)))
         actor.set_angular_velocity(torch.zeros((1, 3)))
-
-
-def yaw_of(q) -> float:
-    """The rotation about world z of a quaternion (wxyz) that keeps z up."""
-    w, x, y, z = np.asarray(q, dtype=np.float64)
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
 def wrap_quarter(angle: float, prefer: float = 0.0) -> float:

@@ -13,20 +13,15 @@ from pathlib import Path
 import numpy as np
 
 
-def _yaw_of(q) -> float:
-    w, x, y, z = q
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-
-
 def pick_cube_keyframes(env) -> list[np.ndarray]:
     """Keyframe actions a scripted expert would give on PickCube-v1."""
-    from .envs.geometry import axis_angle_quat, quat_multiply
+    from .envs.geometry import axis_angle_quat, quat_multiply, quat_yaw
 
     base = env.base
     cube = base.cube.pose
     cube_p = cube.p[0].cpu().numpy().astype(np.float64)
     # A cube looks the same every quarter turn: take the grasp yaw nearest to the gripper's.
-    yaw = (_yaw_of(cube.q[0].cpu().numpy()) + np.pi / 4) % (np.pi / 2) - np.pi / 4
+    yaw = (quat_yaw(cube.q[0].cpu().numpy()) + np.pi / 4) % (np.pi / 2) - np.pi / 4
     down = np.array([0.0, 1.0, 0.0, 0.0])  # tcp z axis pointing at the table
     grasp_q = quat_multiply(axis_angle_quat([0, 0, 1], yaw), down)
     goal = base.goal_site.pose.p[0].cpu().numpy().astype(np.float64)

@@ -78,15 +78,7 @@ class ContinualLearner:
         from ..training.single import make_policy
 
         bounds = self.datasets[self.scenario.skills[0]].meta.get("bounds")
-        module = make_policy(self.config.policy, bounds, self.config.seed)
-        if self.config.policy_overrides:
-            from ..models.config import PolicyConfig
-            from ..models.policy import VoxelPolicy, VoxelPolicyModule
-
-            cfg = replace(module.policy.config, **self.config.policy_overrides)
-            torch.manual_seed(self.config.seed)
-            module = VoxelPolicyModule(VoxelPolicy(cfg))
-        return module
+        return make_policy(self.config.policy, bounds, self.config.seed, **self.config.policy_overrides)
 
     def _stage_config(self, stage) -> TrainConfig:
         c = self.config.train

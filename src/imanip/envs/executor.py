@@ -18,6 +18,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .geometry import normalize_quat, quat_angle_deg
+from .geometry import to_numpy as _np
 
 GRIPPER_OPEN = 1.0
 GRIPPER_CLOSED = -1.0
@@ -271,9 +272,3 @@ def _pad(arm_q: np.ndarray, full_q: np.ndarray) -> np.ndarray:
     q = np.array(full_q, dtype=np.float64)
     q[: len(arm_q)] = arm_q
     return q
-
-
-def _np(x) -> np.ndarray:
-    if hasattr(x, "detach"):
-        return x.detach().cpu().numpy()
-    return np.asarray(x)

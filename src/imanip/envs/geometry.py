@@ -39,3 +39,29 @@ def axis_angle_quat(axis, angle: float) -> np.ndarray:
     axis = np.asarray(axis, dtype=np.float64)
     axis = axis / np.linalg.norm(axis)
     return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+
+
+def to_numpy(x) -> np.ndarray:
+    """A torch tensor (on any device) or array-like as a numpy array."""
+    if hasattr(x, "detach"):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def quat_yaw(q) -> float:
+    """The heading (rotation about world z) of a wxyz quaternion that keeps z up."""
+    w, x, y, z = np.asarray(q, dtype=np.float64)
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def quat_rotate(q, v) -> np.ndarray:
+    """Rotate the vector ``v`` by the wxyz quaternion ``q``."""
+    w, x, y, z = np.asarray(q, dtype=np.float64)
+    r = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return r @ np.asarray(v, dtype=np.float64)

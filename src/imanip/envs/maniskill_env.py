@@ -34,6 +34,7 @@ from torchrl.envs import EnvBase
 
 from .camera import CameraSpec, depth_to_points
 from .executor import GRIPPER_CLOSED, GRIPPER_OPEN, KeyframeExecutor
+from .geometry import to_numpy as _np
 from .scene import SceneBounds
 
 KEYFRAME_ACTION_DIM = 9
@@ -51,12 +52,6 @@ STOCK_INSTRUCTIONS = {
 
 def default_sim_backend() -> str:
     return "physx_cuda" if torch.cuda.is_available() else "physx_cpu"
-
-
-def _np(x) -> np.ndarray:
-    if hasattr(x, "detach"):
-        return x.detach().cpu().numpy()
-    return np.asarray(x)
 
 
 def _first(x) -> np.ndarray:

@@ -13,7 +13,7 @@ from .checkpoint import save_policy
 from .trainer import StageTrainer, TrainConfig
 
 
-def make_policy(config: str = "cpu", bounds=None, seed: int = 0):
+def make_policy(config: str = "cpu", bounds=None, seed: int = 0, **overrides):
     from ..envs.maniskill_env import LOW_DIM
     from ..models.config import PolicyConfig
     from ..models.policy import VoxelPolicy, VoxelPolicyModule
@@ -21,7 +21,7 @@ def make_policy(config: str = "cpu", bounds=None, seed: int = 0):
     if config not in ("cpu", "paper"):
         raise ValueError(f"policy config must be 'cpu' or 'paper', got {config!r}")
     factory = PolicyConfig.cpu if config == "cpu" else PolicyConfig.paper
-    overrides = dict(proprio_dim=LOW_DIM)
+    overrides = dict(dict(proprio_dim=LOW_DIM), **overrides)
     if bounds is not None:
         overrides["scene_bounds"] = tuple(bounds)
     torch.manual_seed(seed)
