@@ -106,6 +106,22 @@ def test_balanced_sampler_on_a_skewed_memory_and_state_round_trip(tmp_path):
     assert torch.equal(a["x"], b["x"]) and ta == tb, "sampler state travels with the memory"
 
 
+def _disk_bytes(path):
+    return sum(f.stat().st_blocks * 512 for f in path.rglob("*") if f.is_file())
+
+
+def test_saved_memory_grows_with_its_contents_not_its_capacity(tmp_path):
+    small, large = ReplayMemory(capacity=100, seed=0), ReplayMemory(capacity=200_000, seed=0)
+    for mem in (small, large):
+        mem.add(_rows(20, 0, [0] * 20), ["a"] * 20, "skill_a", 0)
+    small.save(tmp_path / "small")
+    large.save(tmp_path / "large")
+    assert _disk_bytes(tmp_path / "large") < 2 * _disk_bytes(tmp_path / "small") + 65536
+    again = ReplayMemory.load(tmp_path / "large")
+    assert again.capacity == 200_000 and len(again) == 20
+    assert torch.equal(again.draw(5)[0]["x"], large.draw(5)[0]["x"])
+
+
 def test_sampler_state_dict_round_trip():
     s = KeyframeBalancedSampler(seed=5)
     state = s.state_dict()

@@ -21,6 +21,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from .balanced_sampler import KeyframeBalancedSampler
 
 STATE = "memory.json"
+ROWS = "rows"
 
 
 class ReplayMemory:
@@ -75,7 +76,11 @@ class ReplayMemory:
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         if len(self):
-            self.buffer.dumps(str(tmp / "buffer"))
+            # Only the filled rows: the storage is allocated at full capacity, and dumping it
+            # whole writes gigabytes of empty frames.
+            rows = self.buffer[: len(self)]
+            rows = rows.exclude("index") if "index" in rows.keys() else rows
+            rows.memmap(str(tmp / ROWS))
         (tmp / STATE).write_text(
             json.dumps(dict(capacity=self.capacity, seed=self.seed, size=len(self), instructions=self.instructions,
                             skills={str(k): v for k, v in self.skills.items()},
@@ -93,7 +98,10 @@ class ReplayMemory:
         state = json.loads(state_file.read_text())
         mem = cls(state["capacity"], state["seed"])
         if state["size"]:
-            mem.buffer.loads(str(path / "buffer"))
+            rows_dir = path / ROWS
+            if not rows_dir.is_dir():
+                raise FileNotFoundError(f"{path}: memory.json says {state['size']} exemplars but {ROWS}/ is missing")
+            mem.buffer.extend(TensorDict.load_memmap(str(rows_dir)).to_tensordict())
         mem.instructions = list(state["instructions"])
         mem.skills = {int(k): v for k, v in state["skills"].items()}
         mem.sampler.generator.set_state(torch.tensor(state["sampler"], dtype=torch.uint8))
