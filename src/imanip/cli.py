@@ -64,7 +64,8 @@ def _cmd_record(args) -> int:
 
     try:
         samples, meta, stats = record_skill(
-            args.skill, args.episodes, seed=args.seed, augment_every=args.augment_every, progress=progress
+            args.skill, args.episodes, seed=args.seed, augment_every=args.augment_every, progress=progress,
+            keyframes=args.keyframes,
         )
     except SimulatorUnavailable as exc:
         print(f"imanip record: {exc}", file=sys.stderr)
@@ -79,6 +80,30 @@ def _cmd_record(args) -> int:
     out.update(samples=len(samples), out=str(args.out), waypoint_agreement=meta["waypoint_agreement"])
     print(json.dumps(out))
     return 0
+
+
+def _cmd_replay(args) -> int:
+    from .data.dataset import KeyframeDataset
+    from .doctor import SimulatorUnavailable
+    from .evaluation.replay import replay_dataset
+
+    rows = []
+    for path in args.data:
+        try:
+            result = replay_dataset(KeyframeDataset.load(path), episodes=args.episodes)
+        except SimulatorUnavailable as exc:
+            print(f"imanip replay: {exc}", file=sys.stderr)
+            return 2
+        except (FileNotFoundError, KeyError, ValueError) as exc:
+            print(f"imanip replay: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+            return 1
+        rows.append(result)
+        if not args.json:
+            print(f"{result['skill']:<20} {sum(result['per_episode']):>3}/{result['episodes']:<3} "
+                  f"failures: {result['failures'] or '-'}")
+    if args.json:
+        print(json.dumps(rows))
+    return 0 if all(r["success"] == 1.0 for r in rows) else 3
 
 
 def _cmd_train(args) -> int:
@@ -223,7 +248,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="dataset folder to write")
     p.add_argument("--seed", type=int, default=0, help="first seed; later attempts use the next seeds")
     p.add_argument("--augment-every", type=int, default=10, help="demo-augmentation stride in frames (0: off)")
+    p.add_argument("--keyframes", choices=["waypoints", "heuristic"], default="waypoints",
+                   help="keyframe labels: the expert's commanded waypoints, or PerAct's discovery on the dense trajectory")
     p.set_defaults(func=_cmd_record)
+
+    p = sub.add_parser("replay", help="execute datasets' keyframe labels open loop on their own seeds (a data check)")
+    p.add_argument("data", nargs="+", help="dataset folders written by `imanip record`")
+    p.add_argument("--episodes", type=int, default=None, help="replay only the first N episodes")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("train", help="train the voxel policy on recorded datasets (multi-task, one stage)")
     p.add_argument("--data", nargs="+", required=True, help="dataset folders written by `imanip record`")

@@ -47,19 +47,24 @@ def log(msg: str) -> None:
     print(f"[imanip] {msg}", file=sys.stderr, flush=True)
 
 
-def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0) -> dict:
+def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, keyframes: str = "waypoints") -> dict:
     """Record ``demos`` demos per skill once; later calls load them from ``data_dir``."""
     from .data.dataset import KeyframeDataset
     from .data.recording import record_skill
 
     out = {}
     for skill in skills:
-        path = Path(data_dir) / f"{skill}_{demos}demos_seed{seed}"
+        # Datasets from before keyframe sources existed were labelled by the heuristic.
+        suffix = "" if keyframes == "waypoints" else f"_{keyframes}"
+        path = Path(data_dir) / f"{skill}_{demos}demos_seed{seed}{suffix}"
         if (path / "meta.json").is_file():
-            out[skill] = KeyframeDataset.load(path)
-            continue
+            ds = KeyframeDataset.load(path)
+            if ds.meta.get("keyframe_source", "heuristic") == keyframes:
+                out[skill] = ds
+                continue
+            log(f"{path} holds {ds.meta.get('keyframe_source', 'heuristic')} keyframes, not {keyframes}: re-recording")
         log(f"recording {demos} demos of {skill} -> {path}")
-        samples, meta, stats = record_skill(skill, demos, seed=seed)
+        samples, meta, stats = record_skill(skill, demos, seed=seed, keyframes=keyframes)
         KeyframeDataset(samples, meta).save(path)
         log(f"  {json.dumps(stats.summary())}")
         out[skill] = KeyframeDataset.load(path)

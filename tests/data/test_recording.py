@@ -86,3 +86,37 @@ def test_stored_first_frame_is_the_reset_observation(recorded):
     assert torch.allclose(td["depth"], first["obs", "depth"], atol=2e-3)
     np.testing.assert_allclose(td["low_dim"][:6].numpy(), first["obs", "low_dim"][:6].numpy(), atol=1e-4)
     env.close()
+
+
+def test_labels_are_the_experts_commands_and_replay_solves_every_demo(recorded):
+    """Executing a demo's keyframe labels open loop, on its own seed, solves its task."""
+    from imanip.data.dataset import KeyframeDataset
+    from imanip.evaluation.replay import episode_actions, replay_dataset
+
+    path, _, meta, _ = recorded
+    assert meta["keyframe_source"] == "waypoints"
+    ds = KeyframeDataset.load(path)
+    for e in range(2):
+        assert episode_actions(ds, e).shape == (len(meta["keyframes"][e]), 9)
+    result = replay_dataset(ds)
+    assert result["per_episode"] == [True, True], result
+
+
+def test_heuristic_keyframes_label_the_measured_pose(simulator):
+    import imanip_envs
+    from imanip.data.recording import keyframe_targets, run_expert_dense
+    from imanip.envs import ManiSkillEnv
+
+    env = ManiSkillEnv(imanip_envs.env_id("open_drawer"), obs_mode="state", action_mode="keyframe")
+    ok, traj, _ = run_expert_dense(env, 0)
+    env.close()
+    assert ok
+    keys, targets = keyframe_targets(traj, "heuristic")
+    a = traj.arrays()
+    for k, (pos, quat, grip, _) in zip(keys, targets):
+        np.testing.assert_allclose(pos, a["tcp_position"][k])
+        assert grip == bool(a["gripper_open"][k])
+    wp_keys, wp_targets = keyframe_targets(traj, "waypoints")
+    assert wp_keys == traj.waypoint_ends and len(wp_targets) == len(wp_keys)
+    with pytest.raises(ValueError, match="keyframe source"):
+        keyframe_targets(traj, "velocity")

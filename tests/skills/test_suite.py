@@ -66,3 +66,14 @@ def test_variation_from_reset_options(simulator, skill):
     with pytest.raises(ValueError, match="variation must be in"):
         env.reset(TensorDict({"seed": torch.tensor(1), "variation": torch.tensor(count)}, []))
     env.close()
+
+
+@pytest.mark.parametrize("skill", ["open_drawer", "slide_block", "turn_tap"])
+def test_naming_the_seeds_own_variation_rebuilds_the_same_scene(simulator, skill):
+    """A demo is replayed from its seed and variation: naming the variation must not move anything."""
+    env = _env(skill)
+    td = env.reset(TensorDict({"seed": torch.tensor(7)}, []))
+    drawn, state = td["variation"].item(), td["state"].clone()
+    again = env.reset(TensorDict({"seed": torch.tensor(7), "variation": torch.tensor(drawn)}, []))
+    assert torch.equal(again["state"], state)
+    env.close()

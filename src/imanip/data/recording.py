@@ -66,6 +66,9 @@ def run_expert_dense(env, seed: int, variation: Optional[int] = None):
             current["ignore"] = bool(wp.ignore_collision)
             result = executor.move_to(wp.position, wp.quaternion, wp.gripper_open, wp.ignore_collision)
             traj.waypoint_ends.append(len(traj) - 1)
+            traj.waypoint_targets.append((np.asarray(wp.position, dtype=np.float64).copy(),
+                                          np.asarray(wp.quaternion, dtype=np.float64).copy(),
+                                          bool(wp.gripper_open), bool(wp.ignore_collision)))
             if result.status.startswith(("unreachable", "plan_failed")):
                 reason = result.status
                 break
@@ -88,6 +91,32 @@ def keyframes_of(traj: DenseTrajectory, n_arm: int = 7, delta: float = STOPPING_
     return merge_static_keyframes(keys, a["tcp_position"], a["tcp_quaternion"], a["gripper_open"])
 
 
+KEYFRAME_SOURCES = ("waypoints", "heuristic")
+
+
+def keyframe_targets(traj: DenseTrajectory, source: str = "waypoints", n_arm: int = 7):
+    """Keyframe frames and the action each one stands for.
+
+    ``waypoints``: the expert's own waypoints, labelled with what it *commanded*, so that
+    executing the labels replays the demo. ``heuristic``: PerAct's discovery (the arm at
+    rest or the gripper toggling) on the dense trajectory, labelled with the tool pose
+    *measured* there, as one must for demos without waypoints (teleoperation). Measured
+    poses lag the command wherever the gripper pushes on something (a turning tap, a
+    pulled drawer), which is why the expert's commands are the default.
+    """
+    if source not in KEYFRAME_SOURCES:
+        raise ValueError(f"keyframe source must be one of {KEYFRAME_SOURCES}, got {source!r}")
+    if source == "waypoints":
+        if len(traj.waypoint_targets) != len(traj.waypoint_ends) or not traj.waypoint_ends:
+            raise ValueError("keyframe source 'waypoints' needs the expert's waypoints in the trajectory")
+        return list(traj.waypoint_ends), list(traj.waypoint_targets)
+    keys = keyframes_of(traj, n_arm)
+    a = traj.arrays()
+    targets = [(a["tcp_position"][k], a["tcp_quaternion"][k], bool(a["gripper_open"][k]), bool(a["ignore_collision"][k]))
+               for k in keys]
+    return keys, targets
+
+
 def sample_frames(keyframes: list[int], augment_every: int) -> list[tuple[int, int]]:
     """(observation frame, index of the keyframe it should reach next) pairs."""
     pairs = []
@@ -101,7 +130,7 @@ def sample_frames(keyframes: list[int], augment_every: int) -> list[tuple[int, i
     return pairs
 
 
-def build_samples(env, traj: DenseTrajectory, keyframes: list[int], episode: int, augment_every: int,
+def build_samples(env, traj: DenseTrajectory, keyframes: list[int], targets: list, episode: int, augment_every: int,
                   bounds, voxel_size: int, max_keyframes: int) -> TensorDict:
     from ..models.rotation import quaternion_to_bins
     from ..models.voxelizer import point_to_voxel_index
@@ -110,7 +139,7 @@ def build_samples(env, traj: DenseTrajectory, keyframes: list[int], episode: int
     base = env.base
     rows = []
     for frame, j in sample_frames(keyframes, augment_every):
-        k = keyframes[j]
+        position, quaternion, grip, ignore = targets[j]
         base.set_state(traj.sim_state[frame][None])
         cam = env.render_camera()
         qpos = a["qpos"][frame]
@@ -120,8 +149,8 @@ def build_samples(env, traj: DenseTrajectory, keyframes: list[int], episode: int
             [float(a["gripper_open"][frame]), qpos[-2], qpos[-1], *a["tcp_position"][frame], timestep],
             dtype=np.float32,
         )
-        pos = torch.as_tensor(a["tcp_position"][k], dtype=torch.float32)
-        quat = torch.as_tensor(a["tcp_quaternion"][k], dtype=torch.float32)
+        pos = torch.as_tensor(position, dtype=torch.float32)
+        quat = torch.as_tensor(quaternion, dtype=torch.float32)
         rows.append(
             TensorDict(
                 {
@@ -141,8 +170,8 @@ def build_samples(env, traj: DenseTrajectory, keyframes: list[int], episode: int
                             "quaternion": quat,
                             "trans_idx": point_to_voxel_index(pos[None], bounds, voxel_size)[0].long(),
                             "rot_idx": quaternion_to_bins(quat[None])[0].long(),
-                            "grip": torch.tensor(int(a["gripper_open"][k]), dtype=torch.long),
-                            "collision": torch.tensor(int(a["ignore_collision"][k]), dtype=torch.long),
+                            "grip": torch.tensor(int(grip), dtype=torch.long),
+                            "collision": torch.tensor(int(ignore), dtype=torch.long),
                         },
                         [],
                     ),
@@ -167,6 +196,7 @@ def record_skill(
     max_attempts: Optional[int] = None,
     env_kwargs: Optional[dict] = None,
     progress: Optional[Callable[[int, int], None]] = None,
+    keyframes: str = "waypoints",
 ):
     """Record ``episodes`` successful demos; returns (samples TensorDict, meta, stats)."""
     import imanip_envs
@@ -175,6 +205,8 @@ def record_skill(
 
     if episodes <= 0:
         raise ValueError(f"record: --episodes must be positive, got {episodes}")
+    if keyframes not in KEYFRAME_SOURCES:
+        raise ValueError(f"record: keyframes must be one of {KEYFRAME_SOURCES}, got {keyframes!r}")
     env_id = imanip_envs.env_id(skill)
     skill_name = imanip_envs.SKILLS[skill].skill_name if skill in imanip_envs.SKILLS else skill
     env = ManiSkillEnv(env_id, obs_mode="state", action_mode="keyframe", **(env_kwargs or {}))
@@ -188,14 +220,15 @@ def record_skill(
         stats.attempted += 1
         ok, traj, reason = run_expert_dense(env, s)
         if ok:
-            keys = keyframes_of(traj, env.executor.n_arm)
-            td = build_samples(env, traj, keys, stats.succeeded, augment_every, bounds, voxel_size, env.max_keyframes)
+            keys, targets = keyframe_targets(traj, keyframes, env.executor.n_arm)
+            td = build_samples(env, traj, keys, targets, stats.succeeded, augment_every, bounds, voxel_size,
+                               env.max_keyframes)
             chunks.append(td)
             seeds.append(s)
             instructions.append(env.base.instruction)
             episode_keyframes.append(keys)
             stats.keyframes.append(len(keys))
-            stats.waypoint_agreement.append(_agreement(keys, traj.waypoint_ends))
+            stats.waypoint_agreement.append(_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends))
             stats.succeeded += 1
         else:
             stats.failures[s] = reason
@@ -217,6 +250,7 @@ def record_skill(
         seeds=seeds,
         instructions=instructions,
         keyframes=episode_keyframes,
+        keyframe_source=keyframes,
         augment_every=augment_every,
         voxel_size=voxel_size,
         bounds=list(bounds),

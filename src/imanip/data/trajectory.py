@@ -23,6 +23,8 @@ class DenseTrajectory:
     sim_state: list = field(default_factory=list)
     #: frame index at which each expert waypoint's move ended
     waypoint_ends: list = field(default_factory=list)
+    #: what the expert commanded at each waypoint: (position, quaternion wxyz, gripper_open, ignore_collision)
+    waypoint_targets: list = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.qpos)

@@ -135,10 +135,11 @@ class SkillEnv(BaseEnv):
             raise ValueError(f"{type(self).__name__}: skills run one environment per process (num_envs=1)")
         rng = self._batched_episode_rng[0]
         count = self.num_variations()
+        # Draw always, so that a seed gives the same layout whether or not the variation is
+        # named: replaying a demo with its recorded seed and variation rebuilds its scene.
+        drawn = int(rng.randint(count))
         variation = options.get("variation") if options else None
-        if variation is None:
-            variation = int(rng.randint(count))
-        variation = int(variation)
+        variation = drawn if variation is None else int(variation)
         if not 0 <= variation < count:
             raise ValueError(
                 f"{self.skill_name}: variation must be in [0, {count}), got {variation}"
