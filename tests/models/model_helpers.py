@@ -50,12 +50,17 @@ def make_batch(batch: int = 2, n: int = 512, voxel_size: int = 16, proprio_dim: 
     g = torch.Generator().manual_seed(seed)
     points, colors = random_cloud(batch, n, g)
     words = ["pick up the cube", "open the top drawer", "push the red button", "stack blocks"]
+    trans_idx = torch.randint(0, voxel_size, (batch, 3), generator=g)
+    lo, hi = torch.tensor(BOUNDS[:3]), torch.tensor(BOUNDS[3:])
+    # A continuous target somewhere inside its voxel, for the offset head.
+    position = lo + (trans_idx + torch.rand(batch, 3, generator=g)) * (hi - lo) / voxel_size
     return TensorDict(
         {
             "obs": {"points": points, "colors": colors, "low_dim": torch.rand(batch, proprio_dim, generator=g)},
             "instruction": [words[i % len(words)] for i in range(batch)],
             "action": {
-                "trans_idx": torch.randint(0, voxel_size, (batch, 3), generator=g),
+                "trans_idx": trans_idx,
+                "position": position,
                 "rot_idx": torch.randint(0, 72, (batch, 3), generator=g),
                 "grip": torch.randint(0, 2, (batch,), generator=g),
                 "collision": torch.randint(0, 2, (batch,), generator=g),

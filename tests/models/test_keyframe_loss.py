@@ -111,3 +111,33 @@ class _Passthrough(TensorDictModuleBase):
         td.set(("q", "grip"), torch.zeros(self.b, 2))
         td.set(("q", "collision"), torch.zeros(self.b, 2))
         return td
+
+
+def test_offset_loss_is_zero_at_the_true_offset_and_trains_the_head():
+    from imanip.models.voxelizer import voxel_offset
+
+    cfg = tiny_config()
+    module = VoxelPolicyModule(VoxelPolicy(cfg))
+    td = make_batch(batch=4)
+    out = KeyframeActionLoss(module)(td.clone())
+    assert out["loss_offset"] > 0
+    out["loss_offset"].backward()
+    assert module.policy.decoder.offset_head.weight.grad.abs().sum() > 0
+
+    class OffsetOracle(OracleActor):
+        def forward(self, td):
+            td = super().forward(td)
+            b, v = td.batch_size[0], self.v
+            off = torch.zeros(b, 3, v, v, v)
+            truth = voxel_offset(td["action", "position"], td["action", "trans_idx"], cfg.scene_bounds, v)
+            for i in range(b):
+                x, y, z = td["action", "trans_idx"][i].tolist()
+                off[i, :, x, y, z] = truth[i]
+            td.set(("q", "offset"), off)
+            return td
+
+    exact = KeyframeActionLoss(OffsetOracle(cfg.voxel_size), bounds=cfg.scene_bounds)(td.clone())
+    assert exact["loss_offset"].item() < 1e-6
+    assert KeyframeActionLoss(OracleActor(16))(td.clone())["loss_offset"].item() == 0.0
+    with pytest.raises(ValueError, match="position"):
+        KeyframeActionLoss(module)(td.exclude(("action", "position")))

@@ -13,6 +13,7 @@ from imanip.models import (
     as_env_action,
     decode_action,
     encode_keyframe_action,
+    point_to_voxel_index,
     quaternion_geodesic_deg,
 )
 
@@ -168,3 +169,30 @@ def test_decode_action_on_an_unbatched_step():
     out = decode_action(module(td), cfg.scene_bounds)
     assert out.batch_size == () and out["position"].shape == (3,) and out["quaternion"].shape == (4,)
     assert as_env_action(out).shape == (9,)
+
+
+def test_offset_head_moves_the_decoded_position_inside_its_voxel():
+    cfg = tiny_config()
+    assert cfg.offset_head and not PolicyConfig.paper().offset_head
+    b, v = 2, cfg.voxel_size
+    td = TensorDict(
+        {"q": {"trans": torch.zeros(b, v, v, v), "rot": torch.zeros(b, 3, 72), "grip": torch.zeros(b, 2),
+               "collision": torch.zeros(b, 2), "offset": torch.zeros(b, 3, v, v, v)}},
+        batch_size=[b],
+    )  # fmt: skip
+    td["q", "trans"][0, 3, 4, 5] = 10.0
+    td["q", "trans"][1, 8, 8, 8] = 10.0
+    td["q", "offset"][0, :, 3, 4, 5] = torch.tensor([0.25, -0.25, 0.0])
+    td["q", "offset"][1, :, 8, 8, 8] = torch.tensor([2.0, -2.0, 0.1])  # out of range: clamped to the voxel
+    centre = decode_action(td.exclude(("q", "offset")), cfg.scene_bounds)["position"]
+    moved = decode_action(td, cfg.scene_bounds)["position"]
+    size = (torch.tensor(cfg.scene_bounds[3:]) - torch.tensor(cfg.scene_bounds[:3])) / v
+    torch.testing.assert_close(moved - centre, torch.stack([torch.tensor([0.25, -0.25, 0.0]),
+                                                          torch.tensor([0.5, -0.5, 0.1])]) * size)
+    # Still inside the argmax voxel: encoding gives the same index back.
+    assert torch.equal(point_to_voxel_index(moved[:1], cfg.scene_bounds, v), torch.tensor([[3, 4, 5]]))
+    module = VoxelPolicyModule(VoxelPolicy(cfg)).eval()
+    out = module(make_batch(batch=2))
+    assert out["q", "offset"].shape == (2, 3, v, v, v)
+    no_head = VoxelPolicyModule(VoxelPolicy(tiny_config(offset_head=False))).eval()
+    assert ("q", "offset") not in no_head(make_batch(batch=2)).keys(include_nested=True)

@@ -98,3 +98,20 @@ def test_works_from_indices_alone_and_reports_missing_keys():
     assert out["action", "trans_idx"].shape == (8, 3)
     with pytest.raises(ValueError, match="missing key"):
         SE3Augmentation(BOUNDS, V)(td.exclude(("action", "trans_idx")))
+
+
+def test_the_hand_position_in_low_dim_moves_with_the_scene():
+    td = _batch(b=16)
+    hand = td["obs", "points"][:, 2].clone()
+    low_dim = torch.cat([torch.rand(16, 3), hand, torch.rand(16, 1)], dim=-1)
+    td.set(("obs", "low_dim"), low_dim)
+    out = SE3Augmentation(BOUNDS, V, generator=torch.Generator().manual_seed(3), low_dim_position=(3, 6))(td)
+    torch.testing.assert_close(out["obs", "low_dim"][:, 3:6], out["obs", "points"][:, 2], atol=1e-5, rtol=0)
+    assert torch.equal(out["obs", "low_dim"][:, [0, 1, 2, 6]], low_dim[:, [0, 1, 2, 6]])
+    assert not torch.allclose(out["obs", "low_dim"][:, 3:6], hand)
+    untouched = SE3Augmentation(BOUNDS, V, generator=torch.Generator().manual_seed(3))(td)
+    assert torch.equal(untouched["obs", "low_dim"], low_dim)
+    with pytest.raises(ValueError, match="span 3"):
+        SE3Augmentation(BOUNDS, V, low_dim_position=(3, 5))
+    with pytest.raises(ValueError, match="needs 6"):
+        SE3Augmentation(BOUNDS, V, low_dim_position=(3, 6))(td.set(("obs", "low_dim"), low_dim[:, :4]))

@@ -49,3 +49,22 @@ def test_bad_config_is_named():
 
     with pytest.raises(ValueError, match="optimizer"):
         TrainConfig(optimizer="lion")
+
+
+def test_keyframe_balance_evens_out_skills_and_keyframe_indices():
+    import pytest
+
+    skewed = _synthetic_dataset(n=40, skill="a")
+    skewed.data["keyframe_idx"] = torch.tensor([0] * 30 + [1] * 8 + [2] * 2)
+    small = _synthetic_dataset(n=4, skill="b")
+    sampler = DatasetSampler([skewed, small], seed=0)
+    batch, _ = sampler.draw(6000)
+    by_skill = torch.bincount(batch["skill_id"], minlength=2).double() / 6000
+    assert torch.allclose(by_skill, torch.tensor([0.5, 0.5], dtype=torch.float64), atol=0.03)
+    kf = batch["keyframe_idx"][batch["skill_id"] == 0]
+    share = torch.bincount(kf, minlength=3).double() / len(kf)
+    assert torch.allclose(share, torch.full((3,), 1 / 3, dtype=torch.float64), atol=0.03)
+    uniform, _ = DatasetSampler([skewed, small], seed=0, balance="uniform").draw(6000)
+    assert (uniform["skill_id"] == 0).double().mean() > 0.85
+    with pytest.raises(ValueError, match="balance"):
+        DatasetSampler([skewed], balance="episode")

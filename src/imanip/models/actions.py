@@ -28,9 +28,10 @@ from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
 
 from .rotation import DEFAULT_RESOLUTION, bins_to_quaternion, normalize_quaternion, quaternion_to_bins
-from .voxelizer import BoundsLike, point_to_voxel_index, voxel_index_to_point
+from .voxelizer import BoundsLike, bounds_tuple, gather_voxels, point_to_voxel_index, voxel_index_to_point
 
 Q_KEYS = {"trans": ("q", "trans"), "rot": ("q", "rot"), "grip": ("q", "grip"), "collision": ("q", "collision")}
+OFFSET_KEY = ("q", "offset")
 
 
 def encode_keyframe_action(
@@ -82,18 +83,21 @@ def decode_action(
 
     Reads ``("q", "trans")`` (B, V, V, V), ``("q", "rot")`` (B, 3, bins), ``("q", "grip")``
     and ``("q", "collision")`` (B, 2), and returns ``position`` (B, 3, the argmax voxel's
-    centre), ``quaternion`` (B, 4, wxyz), ``gripper_open`` (B,) bool,
+    centre, moved by the predicted sub-voxel offset when ``("q", "offset")`` is present),
+    ``quaternion`` (B, 4, wxyz), ``gripper_open`` (B,) bool,
     ``ignore_collision`` (B,) bool, plus the argmax ``trans_idx`` and ``rot_idx``.
     It writes nothing into ``td`` (a training batch keeps its targets under
     ``"action"``); ``as_env_action`` packs the result for the environment.
     """
     keys = dict(Q_KEYS, **(q_keys or {}))
+    offset_key = keys.pop("offset", OFFSET_KEY)
     for name, key in keys.items():
         if key not in td.keys(include_nested=True):
             raise ValueError(f"decode_action: missing key {key} (the policy's {name} logits)")
     if td.get(keys["trans"]).dim() == 3:
         # One environment step without a batch dimension.
-        single = td.select(*keys.values()).unsqueeze(0)
+        present = [offset_key] if offset_key in td.keys(include_nested=True) else []
+        single = td.select(*keys.values(), *present).unsqueeze(0)
         return decode_action(single, bounds, resolution, q_keys)[0]
     trans = td.get(keys["trans"])
     if trans.dim() != 4 or not (trans.shape[1] == trans.shape[2] == trans.shape[3]):
@@ -110,9 +114,14 @@ def decode_action(
     for key, t in ((keys["grip"], grip), (keys["collision"], collision)):
         if t.shape != (b, 2):
             raise ValueError(f"decode_action: {key} must be ({b}, 2), got {tuple(t.shape)}")
+    position = voxel_index_to_point(trans_idx, bounds, v)
+    if offset_key in td.keys(include_nested=True):
+        offset = gather_voxels(td.get(offset_key).float(), trans_idx).clamp(-0.5, 0.5)
+        b6 = torch.tensor(bounds_tuple(bounds), dtype=torch.float32, device=offset.device)
+        position = position + offset * (b6[3:] - b6[:3]) / v
     return TensorDict(
         {
-            "position": voxel_index_to_point(trans_idx, bounds, v),
+            "position": position,
             "quaternion": bins_to_quaternion(rot_idx, resolution),
             "gripper_open": grip.argmax(dim=-1) == 1,
             "ignore_collision": collision.argmax(dim=-1) == 1,

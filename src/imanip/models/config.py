@@ -68,6 +68,10 @@ class PolicyConfig:
     decoder_dim: int = 16
     head_hidden: int = 128
     rotation_resolution: float = 5.0
+    # A sub-voxel offset per voxel (3 channels beside the translation logits), read at the
+    # argmax voxel: the position is no longer snapped to a voxel centre (up to half a
+    # voxel per axis, 1 cm at 32^3). Not in PerAct; the paper size keeps it off.
+    offset_head: bool = True
     # iManip growth defaults
     prompt_length: int = 16
     extension_dim: int = 8
@@ -111,6 +115,7 @@ class PolicyConfig:
             decoder_up_dim=64,
             decoder_dim=64,
             head_hidden=256,
+            offset_head=False,
         )
         return dataclasses.replace(base, **overrides)
 

@@ -3,6 +3,8 @@
 * translation: one logit per voxel of the full V^3 grid, from the patch tokens
   upsampled by a transposed convolution (kernel = stride = patch) and fused with the
   UNet's full-resolution features;
+* offset (optional): 3 channels per voxel beside the translation logit, the target's
+  position inside its voxel in voxel units (-0.5..0.5 per axis);
 * rotation (3 x bins), gripper open (2), ignore-collision (2): from a global summary
   of those fused features - a global max pool and a 3D spatial softmax (the expected
   position of each channel's activation) - plus a max pool over the output tokens,
@@ -50,6 +52,7 @@ class ActionDecoder(nn.Module):
         dim: int,
         hidden: int,
         rotation_bins: int = 72,
+        offset_head: bool = False,
     ):
         super().__init__()
         self.voxel_size = voxel_size
@@ -61,6 +64,7 @@ class ActionDecoder(nn.Module):
         )
         self.fuse = conv3d_block(up_dim + skip_dim, dim)
         self.trans_head = nn.Conv3d(dim, 1, kernel_size=1)
+        self.offset_head = nn.Conv3d(dim, 3, kernel_size=1) if offset_head else None
         self.spatial_softmax = SpatialSoftmax3d()
         self.mlp = nn.Sequential(
             nn.Linear(dim * 4 + token_dim, hidden),
@@ -82,7 +86,9 @@ class ActionDecoder(nn.Module):
         )
         features = self.mlp(pooled)
         b = tokens.shape[0]
+        out = {} if self.offset_head is None else {"offset": self.offset_head(x)}
         return {
+            **out,
             "trans": trans,
             "rot": self.rot_head(features).reshape(b, 3, self.rotation_bins),
             "grip": self.grip_head(features),

@@ -203,7 +203,10 @@ class ExtendablePerceiverIO(nn.Module):
                 f"ExtendablePerceiverIO: proprio token must be ({bsz}, 1, {self.token_dim}), got {tuple(proprio_token.shape)}"
             )
         n_lang = lang_tokens.shape[1]
-        vox = voxel_tokens + self.voxel_pos + self.type_embed[self.TYPE_VOXEL]
+        # As PerAct tiles proprioception over the voxel grid, every voxel token carries it:
+        # a single proprio token among hundreds is nearly invisible to one softmax, and
+        # "where is the gripper, is it open, how far along are we" decides the next keyframe.
+        vox = voxel_tokens + self.voxel_pos + self.type_embed[self.TYPE_VOXEL] + proprio_token
         lang = self.lang_proj(lang_tokens) + self.lang_pos[:n_lang] + self.type_embed[self.TYPE_LANGUAGE]
         prop = proprio_token + self.type_embed[self.TYPE_PROPRIO]
         context = self.cross_norm_context(torch.cat([vox, lang, prop], dim=1))

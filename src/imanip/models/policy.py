@@ -124,6 +124,7 @@ class VoxelPolicy(nn.Module):
             dim=cfg.decoder_dim,
             hidden=cfg.head_hidden,
             rotation_bins=cfg.rotation_bins,
+            offset_head=cfg.offset_head,
         )
         if cfg.channels_last:
             for conv_stack in (self.voxel_encoder, self.patchify, self.decoder):
@@ -243,7 +244,7 @@ class VoxelPolicy(nn.Module):
             proprio = self.proprio_encoder(low_dim)
             out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio)
             out = self.decoder(out_tokens, feats)
-        return {k: out[k].float() for k in OUTPUT_KEYS}
+        return {k: out[k].float() for k in OUTPUT_KEYS + ("offset",) if k in out}
 
     def forward(
         self,
@@ -308,8 +309,8 @@ class VoxelPolicyModule(TensorDictModuleBase):
     ``"skill"`` is not read: all learned prompts are used for every sample.
 
     Writes ``("q", "trans")`` (B, V, V, V), ``("q", "rot")`` (B, 3, 72),
-    ``("q", "grip")`` (B, 2), ``("q", "collision")`` (B, 2) logits and ``"features"``
-    (B, head_hidden). A TensorDict without a batch dimension (one environment step) is
+    ``("q", "grip")`` (B, 2), ``("q", "collision")`` (B, 2) logits, with an offset head
+    ``("q", "offset")`` (B, 3, V, V, V), and ``"features"`` (B, head_hidden). A TensorDict without a batch dimension (one environment step) is
     handled as a batch of one, and its outputs are written without one.
     """
 
@@ -330,7 +331,8 @@ class VoxelPolicyModule(TensorDictModuleBase):
         self.points_key, self.colors_key, self.low_dim_key = points_key, colors_key, low_dim_key
         self.instruction_key, self.point_mask_key = instruction_key, point_mask_key
         self.in_keys = [points_key, colors_key, low_dim_key, instruction_key]
-        self.q_keys = {k: (out_prefix, k) for k in ("trans", "rot", "grip", "collision")}
+        heads = ("trans", "rot", "grip", "collision") + (("offset",) if policy.config.offset_head else ())
+        self.q_keys = {k: (out_prefix, k) for k in heads}
         self.features_key = features_key
         self.out_keys = [*self.q_keys.values(), features_key]
 

@@ -83,6 +83,22 @@ def voxel_index_to_point(idx: Tensor, bounds: BoundsLike, voxel_size: int) -> Te
     return centre.to(torch.float32)
 
 
+def voxel_offset(xyz: Tensor, idx: Tensor, bounds: BoundsLike, voxel_size: int) -> Tensor:
+    """Where positions (..., 3) lie inside voxels ``idx`` (..., 3), in voxel units from the
+    centre: (-0.5, 0.5) per axis inside the voxel, clamped to that range."""
+    v = _check_voxel_size(voxel_size)
+    b = as_bounds(bounds, device=xyz.device, dtype=torch.float64)
+    rel = (xyz.to(torch.float64) - b[:3]) / (b[3:] - b[:3]) * v
+    return (rel - idx.to(torch.float64) - 0.5).clamp(-0.5, 0.5).to(torch.float32)
+
+
+def gather_voxels(grid: Tensor, idx: Tensor) -> Tensor:
+    """Per-voxel channels (B, C, V, V, V) at indices (B, 3) -> (B, C)."""
+    b, c, v = grid.shape[0], grid.shape[1], grid.shape[-1]
+    flat = (idx[:, 0] * v + idx[:, 1]) * v + idx[:, 2]
+    return grid.reshape(b, c, -1).gather(2, flat.long().view(b, 1, 1).expand(b, c, 1)).squeeze(-1)
+
+
 def points_in_bounds(xyz: Tensor, bounds: BoundsLike) -> Tensor:
     """(..., 3) -> (...) bool: finite and inside the half-open box."""
     b = as_bounds(bounds, device=xyz.device, dtype=xyz.dtype if xyz.is_floating_point() else torch.float32)

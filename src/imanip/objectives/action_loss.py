@@ -1,4 +1,5 @@
-"""The keyframe action loss (PerAct's, iManip's L_act): cross-entropy on the four heads."""
+"""The keyframe action loss (PerAct's, iManip's L_act): cross-entropy on the four heads,
+plus an L1 term on the sub-voxel offset when the actor predicts one."""
 
 from __future__ import annotations
 
@@ -26,7 +27,11 @@ class KeyframeActionLoss(LossModule):
       one classification per axis, the three losses summed as in PerAct;
     * ``("action", "grip")`` (B,) 1 = open, against ``("q", "grip")`` (B, 2);
     * ``("action", "collision")`` (B,) 1 = ignore collisions, against
-      ``("q", "collision")`` (B, 2).
+      ``("q", "collision")`` (B, 2);
+    * if the actor writes ``("q", "offset")`` (B, 3, V, V, V) and the batch carries the
+      continuous ``("action", "position")``: L1 between the offset read at the target
+      voxel and where the position lies inside that voxel (voxel units). ``loss_offset``
+      is zero for actors without an offset head.
 
     Returns ``loss_trans``, ``loss_rot``, ``loss_grip``, ``loss_collision`` (each
     weighted, PerAct's weights are all 1.0; their sum is the total loss), and detached
@@ -45,6 +50,8 @@ class KeyframeActionLoss(LossModule):
         rot_logits: NestedKey = ("q", "rot")
         grip_logits: NestedKey = ("q", "grip")
         collision_logits: NestedKey = ("q", "collision")
+        offset: NestedKey = ("q", "offset")
+        position: NestedKey = ("action", "position")
         trans_idx: NestedKey = ("action", "trans_idx")
         rot_idx: NestedKey = ("action", "rot_idx")
         grip: NestedKey = ("action", "grip")
@@ -57,6 +64,7 @@ class KeyframeActionLoss(LossModule):
         "loss_rot",
         "loss_grip",
         "loss_collision",
+        "loss_offset",
         "acc_trans",
         "acc_rot",
         "acc_rot_axis",
@@ -74,6 +82,8 @@ class KeyframeActionLoss(LossModule):
         rot_weight: float = 1.0,
         grip_weight: float = 1.0,
         collision_weight: float = 1.0,
+        offset_weight: float = 1.0,
+        bounds=None,
         reduction: Optional[str] = None,
     ):
         reduction = "mean" if reduction is None else reduction
@@ -81,7 +91,12 @@ class KeyframeActionLoss(LossModule):
             raise ValueError(f"KeyframeActionLoss: reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
         super().__init__()
         self.actor_network = actor_network
-        self.weights = {"trans": trans_weight, "rot": rot_weight, "grip": grip_weight, "collision": collision_weight}
+        self.weights = {"trans": trans_weight, "rot": rot_weight, "grip": grip_weight, "collision": collision_weight,
+                        "offset": offset_weight}
+        if bounds is None:
+            config = getattr(getattr(actor_network, "policy", None), "config", None)
+            bounds = getattr(config, "scene_bounds", None)
+        self.bounds = bounds
         self.reduction = reduction
         self._in_keys = None
 
@@ -135,6 +150,20 @@ class KeyframeActionLoss(LossModule):
             return loss.sum()
         return loss
 
+    def _offset_loss(self, td: TensorDictBase, trans_idx: torch.Tensor, v: int) -> torch.Tensor:
+        from ..models.voxelizer import gather_voxels, voxel_offset
+
+        k = self.tensor_keys
+        if k.position not in td.keys(include_nested=True):
+            raise ValueError(f"KeyframeActionLoss: the actor predicts offsets, the batch lacks {k.position!r}")
+        if self.bounds is None:
+            raise ValueError("KeyframeActionLoss: offsets need the scene bounds (pass bounds=...)")
+        offset = td.get(k.offset)
+        if offset.shape != (trans_idx.shape[0], 3, v, v, v):
+            raise ValueError(f"KeyframeActionLoss: {k.offset!r} must be (B, 3, {v}, {v}, {v}), got {tuple(offset.shape)}")
+        target = voxel_offset(td.get(k.position).float(), trans_idx, self.bounds, v)
+        return (gather_voxels(offset.float(), trans_idx) - target).abs().sum(-1)
+
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         k = self.tensor_keys
@@ -167,6 +196,7 @@ class KeyframeActionLoss(LossModule):
         loss_rot = F.cross_entropy(rot.reshape(b * 3, -1), rot_idx.reshape(-1), reduction="none").view(b, 3).sum(-1)
         loss_grip = F.cross_entropy(grip.float(), grip_t, reduction="none")
         loss_coll = F.cross_entropy(collision.float(), coll_t, reduction="none")
+        loss_offset = self._offset_loss(td, trans_idx, v) if k.offset in td.keys(include_nested=True) else trans_flat.new_zeros(b)
 
         with torch.no_grad():
             rot_hit = rot.argmax(-1) == rot_idx
@@ -183,6 +213,7 @@ class KeyframeActionLoss(LossModule):
             "loss_rot": self._reduce(w["rot"] * loss_rot),
             "loss_grip": self._reduce(w["grip"] * loss_grip),
             "loss_collision": self._reduce(w["collision"] * loss_coll),
+            "loss_offset": self._reduce(w["offset"] * loss_offset),
         }
         for name, value in metrics.items():
             out[name] = value if self.reduction == "none" else value.mean()

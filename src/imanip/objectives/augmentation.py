@@ -8,8 +8,9 @@ points and the target keyframe (position and orientation), and the discrete targ
 are recomputed. A motion that would carry the target position out of the bounds is
 drawn again, up to ``max_tries`` times; a sample that still fails stays as it was.
 
-Only the point positions and the action move: ``low_dim`` is not touched, so a
-world-frame end-effector position inside it is not augmented.
+The point positions and the action move; so does a world-frame end-effector position
+inside ``low_dim`` when ``low_dim_position`` names its slice (the scene and the robot's
+own sense of where its hand is must agree).
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ class SE3Augmentation:
         max_tries: draws per sample before falling back to no motion.
         resolution: rotation bin size in degrees.
         generator: a ``torch.Generator`` for reproducible draws.
+        low_dim_position: ``(start, stop)`` of a world-frame xyz inside ``low_dim_key``
+            (``ManiSkillEnv``'s layout: ``(3, 6)``), moved with the scene; None: untouched.
 
     Reads ``points_key`` (B, ..., 3) and, for the target, ``("action", "position")`` and
     ``("action", "quaternion")`` where present, else the centres of
@@ -72,6 +75,8 @@ class SE3Augmentation:
         points_key: NestedKey = ("obs", "points"),
         action_key: NestedKey = "action",
         generator: Optional[torch.Generator] = None,
+        low_dim_key: NestedKey = ("obs", "low_dim"),
+        low_dim_position: Optional[tuple] = None,
     ):
         self.bounds = as_bounds(bounds)
         self.voxel_size = int(voxel_size)
@@ -85,6 +90,13 @@ class SE3Augmentation:
         self.points_key = points_key
         self.action_key = action_key if isinstance(action_key, tuple) else (action_key,)
         self.generator = generator
+        self.low_dim_key = low_dim_key
+        if low_dim_position is not None:
+            start, stop = (int(i) for i in low_dim_position)
+            if stop - start != 3 or start < 0:
+                raise ValueError(f"SE3Augmentation: low_dim_position must span 3 values, got {low_dim_position!r}")
+            low_dim_position = (start, stop)
+        self.low_dim_position = low_dim_position
 
     def _akey(self, name: str) -> tuple:
         return (*self.action_key, name)
@@ -163,4 +175,17 @@ class SE3Augmentation:
         out.set(self._akey("quaternion"), new_quaternion)
         out.set(self._akey("trans_idx"), point_to_voxel_index(new_position, self.bounds, self.voxel_size))
         out.set(self._akey("rot_idx"), quaternion_to_bins(new_quaternion, self.resolution))
+        if self.low_dim_position is not None:
+            if self.low_dim_key not in td.keys(include_nested=True):
+                raise ValueError(f"SE3Augmentation: low_dim_position is set but {self.low_dim_key!r} is missing")
+            low_dim = td.get(self.low_dim_key)
+            start, stop = self.low_dim_position
+            if low_dim.shape[-1] < stop:
+                raise ValueError(f"SE3Augmentation: {self.low_dim_key!r} has {low_dim.shape[-1]} values, "
+                                 f"low_dim_position needs {stop}")
+            hand = low_dim[:, start:stop].to(torch.float32)
+            moved_hand = torch.einsum("bij,bj->bi", rot, hand - centre) + centre + shift
+            new_low_dim = low_dim.clone()
+            new_low_dim[:, start:stop] = torch.where(applied[:, None], moved_hand, hand).to(low_dim.dtype)
+            out.set(self.low_dim_key, new_low_dim)
         return out

@@ -2,7 +2,8 @@
 
 On each batch the teacher scores the demonstrations' ground-truth actions; the student
 is pulled towards the teacher's probabilities of those actions: squared error for the
-translation and rotation heads, absolute error for the gripper and collision heads.
+translation and rotation heads, absolute error for the gripper and collision heads
+(and for the sub-voxel offset at the ground-truth voxel, where both models predict one).
 """
 
 from __future__ import annotations
@@ -59,4 +60,12 @@ class DistillationLoss(LossModule):
             + torch.mean(torch.abs(old["grip"] - new["grip"]))
             + torch.mean(torch.abs(old["collision"] - new["collision"]))
         )
+        keys = td.keys(include_nested=True)
+        if (self.teacher_prefix, "offset") in keys and (self.student_prefix, "offset") in keys:
+            from ..models.voxelizer import gather_voxels
+
+            idx = td.get(("action", "trans_idx")).long()
+            old_off = gather_voxels(td.get((self.teacher_prefix, "offset")).float(), idx)
+            new_off = gather_voxels(td.get((self.student_prefix, "offset")).float(), idx)
+            loss = loss + torch.mean(torch.abs(old_off - new_off))
         return TensorDict({"loss_distill": self.weight * loss}, [])

@@ -54,17 +54,27 @@ def to_policy_batch(samples: TensorDictBase, instructions: Sequence[str], bounds
     return out
 
 
+BALANCES = ("keyframe", "uniform")
+
+
 class DatasetSampler:
-    """Uniform batches over several skills' datasets, reproducible and resumable.
+    """Batches over several skills' datasets, reproducible and resumable.
 
     Args:
         datasets: :class:`~imanip.data.dataset.KeyframeDataset` s (one per skill).
         seed: seeds the sampler's own generator; its state is part of checkpoints.
         skill_ids: the ``skill_id`` written into each dataset's samples (default: its
             position in ``datasets``); a scenario passes the skills' global indices.
+        balance: ``"keyframe"`` (default): every skill equally often, and within a skill
+            every keyframe index equally often; ``"uniform"``: every stored sample equally.
+            Demo augmentation stores many frames on the way to a keyframe and one before
+            a gripper toggle, so uniform batches under-train exactly the keyframes where
+            the arm stands still: a policy that never learned "now open the gripper"
+            repeats its last keyframe until the episode runs out.
     """
 
-    def __init__(self, datasets: Sequence, seed: int = 0, skill_ids: Optional[Sequence[int]] = None):
+    def __init__(self, datasets: Sequence, seed: int = 0, skill_ids: Optional[Sequence[int]] = None,
+                 balance: str = "keyframe"):
         if not datasets:
             raise ValueError("DatasetSampler: needs at least one dataset")
         self.datasets = list(datasets)
@@ -74,10 +84,27 @@ class DatasetSampler:
         self.sizes = torch.tensor([len(d) for d in self.datasets])
         self.offsets = torch.cumsum(self.sizes, 0) - self.sizes
         self.total = int(self.sizes.sum())
+        if balance not in BALANCES:
+            raise ValueError(f"DatasetSampler: balance must be one of {BALANCES}, got {balance!r}")
+        self.balance = balance
+        self.weights = self._keyframe_weights() if balance == "keyframe" else None
         self.generator = torch.Generator().manual_seed(seed)
 
+    def _keyframe_weights(self) -> torch.Tensor:
+        parts = []
+        for ds in self.datasets:
+            if "keyframe_idx" not in ds.data.keys():
+                raise KeyError(f"DatasetSampler: {ds.skill} samples lack 'keyframe_idx' (needed by balance='keyframe')")
+            kf = ds.data.get("keyframe_idx").reshape(-1).long()
+            _, inverse, counts = torch.unique(kf, return_inverse=True, return_counts=True)
+            parts.append(1.0 / (counts[inverse].double() * len(counts)))
+        return torch.cat(parts) / len(self.datasets)
+
     def draw(self, batch_size: int) -> tuple[TensorDict, list[str]]:
-        flat = torch.randint(0, self.total, (batch_size,), generator=self.generator)
+        if self.weights is None:
+            flat = torch.randint(0, self.total, (batch_size,), generator=self.generator)
+        else:
+            flat = torch.multinomial(self.weights, batch_size, replacement=True, generator=self.generator)
         return self.gather(flat)
 
     def gather(self, flat: torch.Tensor) -> tuple[TensorDict, list[str]]:

@@ -44,11 +44,16 @@ def save_policy(policy, path, **extra) -> Path:
     return atomic_save(dict(policy=policy_state(policy), **extra), path)
 
 
+#: Config fields added after checkpoints were first written, with the value that rebuilds
+#: the model such a checkpoint holds (its field is absent, so its default must not apply).
+ADDED_CONFIG_FIELDS = {"offset_head": False}
+
+
 def build_policy(state: dict):
     from ..models.config import PolicyConfig
     from ..models.policy import VoxelPolicy, VoxelPolicyModule
 
-    cfg = dict(state["config"])
+    cfg = dict(ADDED_CONFIG_FIELDS, **state["config"])
     for key in ("scene_bounds", "unet_channels"):
         if key in cfg:
             cfg[key] = tuple(cfg[key])

@@ -38,6 +38,8 @@ class TrainConfig:
     augment: bool = True
     translation_fraction: float = 0.125
     max_yaw_deg: float = 45.0
+    #: where ManiSkillEnv's low_dim keeps the end-effector xyz (moved with the scene); None: nowhere
+    low_dim_position: Optional[tuple] = (3, 6)
     log_every: int = 25
     checkpoint_every: int = 250
     seed: int = 0
@@ -127,6 +129,9 @@ class StageTrainer:
             self.augmentation = SE3Augmentation(
                 self.bounds, self.voxel_size, translation_fraction=config.translation_fraction,
                 max_yaw_deg=config.max_yaw_deg, generator=self.aug_generator,
+                # A PerAct-style low_dim (4 values) holds no hand position to move.
+                low_dim_position=config.low_dim_position
+                if config.low_dim_position and cfg.proprio_dim >= config.low_dim_position[1] else None,
             )
         self.step = 0
         self.history: list[float] = []
