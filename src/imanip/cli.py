@@ -65,7 +65,7 @@ def _cmd_record(args) -> int:
     try:
         samples, meta, stats = record_skill(
             args.skill, args.episodes, seed=args.seed, augment_every=args.augment_every, progress=progress,
-            keyframes=args.keyframes,
+            keyframes=args.keyframes, workers=args.workers,
         )
     except SimulatorUnavailable as exc:
         print(f"imanip record: {exc}", file=sys.stderr)
@@ -179,6 +179,10 @@ def _cmd_run(args) -> int:
         print(f"imanip run: {exc}", file=sys.stderr)
         return 1
     out = args.out or f"runs/{Path(args.recipe).stem}_{cfg.get('budget', 'cpu')}"
+    from .distributed import init_from_env
+
+    # Under torchrun (WORLD_SIZE > 1) every rank joins the process group here.
+    init_from_env()
     try:
         recipe.main(cfg, out, args.resume)
     except SimulatorUnavailable as exc:
@@ -250,6 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--augment-every", type=int, default=10, help="demo-augmentation stride in frames (0: off)")
     p.add_argument("--keyframes", choices=["waypoints", "heuristic"], default="waypoints",
                    help="keyframe labels: the expert's commanded waypoints, or PerAct's discovery on the dense trajectory")
+    p.add_argument("--workers", type=int, default=1, help="processes attempting seeds side by side (same demos)")
     p.set_defaults(func=_cmd_record)
 
     p = sub.add_parser("replay", help="execute datasets' keyframe labels open loop on their own seeds (a data check)")

@@ -31,6 +31,9 @@ EXPERIMENT_KEYS = dict(
     episodes=25,
     max_keyframes=25,
     policy="cpu",
+    # a policy.pt trained on the base skills (`imanip train`): every method starts from it,
+    # and base_steps=0 skips base training (the methods then differ only from stage 1 on)
+    base_policy="",
     data_dir="runs/data",
     logger="csv",
     per_keyframe=-1,  # -1: the method's own value; the same for the keys below
@@ -163,7 +166,12 @@ def finish_run(doc: dict, run_dir: Path) -> Path:
 
 
 def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dict]:
-    """Run every method x seed of ``cfg`` on its scenario; returns the runs' results."""
+    """Run every method x seed of ``cfg`` on its scenario; returns the runs' results.
+
+    Under ``torchrun`` every rank calls this: rank 0 records the demos (the others load
+    them), and writes results, reports and plots.
+    """
+    from . import distributed as dist_utils
     from .continual import ContinualLearner, LearnerConfig, Scenario
     from .report.compare import comparison_table, compare_runs
     from .report.tables import success_table
@@ -172,7 +180,9 @@ def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dic
     out = Path(out)
     scenario = Scenario.parse(cfg["scenario"], skill_order(cfg))
     methods = [method_from(cfg, m) for m in cfg["methods"]]
-    datasets = prepare_datasets(scenario.skills, int(cfg["demos"]), cfg["data_dir"])
+    with dist_utils.main_first():
+        datasets = prepare_datasets(scenario.skills, int(cfg["demos"]), cfg["data_dir"])
+    main = dist_utils.is_main()
     docs = []
     for method in methods:
         for seed in cfg["seeds"]:
@@ -185,13 +195,15 @@ def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dic
 
                 if torch.load(done, map_location="cpu", weights_only=False)["completed"] == len(scenario):
                     docs.append(json.loads((run_dir / "results.json").read_text()))
-                    log(f"{run_dir}: already complete")
+                    if main:
+                        log(f"{run_dir}: already complete")
                     continue
             train = TrainConfig(
                 steps=int(cfg["steps"]), batch_size=int(cfg["batch_size"]), lr=float(cfg["lr"]),
                 warmup_steps=int(cfg["warmup_steps"]), augment=bool(cfg["augment"]), seed=int(seed),
             )
-            lcfg = LearnerConfig(train=train, base_steps=int(cfg["base_steps"]), policy=cfg["policy"], seed=int(seed))
+            lcfg = LearnerConfig(train=train, base_steps=int(cfg["base_steps"]), policy=cfg["policy"], seed=int(seed),
+                                 base_policy=cfg.get("base_policy") or None)
             log(f"{method.name} seed {seed} on {scenario.spec}: {list(scenario.skills)}")
             learner = ContinualLearner(
                 scenario, method, datasets, sim_evaluator(int(cfg["episodes"]), int(cfg["max_keyframes"])), run_dir,
@@ -199,13 +211,15 @@ def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dic
             )
             doc = learner.run(resume=resume)
             doc["config"] = {k: v for k, v in cfg.items()}
+            docs.append(doc)
+            if not main:
+                continue
             (run_dir / "results.json").write_text(json.dumps(doc, indent=1))
             report = finish_run(doc, run_dir)
             print(f"\n{method.name} (seed {seed}) on {scenario.spec}\n")
             print(success_table(doc))
             print(f"\nreport: {report}")
-            docs.append(doc)
-    if len(docs) > 1:
+    if len(docs) > 1 and main:
         table = comparison_table(compare_runs(docs))
         (out / "comparison.md").write_text(table + "\n")
         print("\n" + table + f"\n\ncomparison: {out / 'comparison.md'}")

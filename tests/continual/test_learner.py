@@ -95,3 +95,28 @@ def test_frozen_groups_and_teacher_are_bit_identical_across_a_stage(datasets):
     assert all(torch.equal(after[n], v) for n, v in frozen.items())
     assert any(not torch.equal(after[n], v) for n, v in trained.items())
     assert all(torch.equal(teacher.policy.state_dict()[k], v) for k, v in t_before.items())
+
+
+def test_methods_can_start_from_a_trained_base_policy(datasets, tmp_path):
+    from imanip.training.checkpoint import save_policy
+
+    base = make_policy("cpu", seed=5)
+    save_policy(base, tmp_path / "base.pt", skills=["s0"])
+    scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
+    cfg = _config(2)
+    cfg.base_policy, cfg.base_steps = str(tmp_path / "base.pt"), 0
+    learner = ContinualLearner(scenario, preset("finetune"), datasets, offline_evaluator(datasets), tmp_path / "run",
+                               cfg, log=lambda *_: None)
+    doc = learner.run(resume=False, stop_in_stage=(1, 1))
+    assert doc == {"stopped_at": (1, 1)}
+    state = torch.load(tmp_path / "run" / "run.pt", weights_only=False)
+    assert state["results"][0]["steps"] == 0 and state["results"][0]["final_loss"] is None
+    loaded = state["policy"]["state_dict"]
+    assert all(torch.equal(loaded[k], v) for k, v in base.policy.state_dict().items()), "stage 0 kept the base weights"
+    grown = make_policy("cpu", seed=5)
+    grown.add_prompts(["x"])
+    save_policy(grown, tmp_path / "grown.pt")
+    cfg.base_policy = str(tmp_path / "grown.pt")
+    with pytest.raises(ValueError, match="already grown"):
+        ContinualLearner(scenario, preset("finetune"), datasets, offline_evaluator(datasets), tmp_path / "run2",
+                         cfg, log=lambda *_: None).run()

@@ -120,3 +120,14 @@ def test_heuristic_keyframes_label_the_measured_pose(simulator):
     assert wp_keys == traj.waypoint_ends and len(wp_targets) == len(wp_keys)
     with pytest.raises(ValueError, match="keyframe source"):
         keyframe_targets(traj, "velocity")
+
+
+def test_worker_processes_record_the_same_demos(recorded):
+    from imanip.data.recording import record_skill
+
+    _, samples, meta, _ = recorded
+    par, par_meta, stats = record_skill("open_drawer", 2, seed=0, workers=2)
+    assert par_meta["seeds"] == meta["seeds"] and par_meta["keyframes"] == meta["keyframes"]
+    assert stats.attempted == 2 and torch.equal(par["episode"], samples["episode"])
+    assert torch.equal(par["action", "trans_idx"], samples["action", "trans_idx"])
+    assert (par["obs", "rgb"].float() - samples["obs", "rgb"].float()).abs().mean() < 1.0

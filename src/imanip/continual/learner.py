@@ -6,6 +6,11 @@ evaluation of every learned skill, and a checkpoint of the whole run. Training c
 itself inside a stage, so ``run(resume=True)`` continues from wherever the run stopped and
 reaches the results of an uninterrupted run with the same seed.
 
+Under ``torchrun`` every rank runs this loop; training is data-parallel (see
+:class:`~imanip.training.trainer.StageTrainer`), and rank 0 alone selects exemplars,
+evaluates and writes the run, handing its choices to the other ranks, so all ranks hold
+the same memory and results.
+
 Run folder::
 
     run.pt            completed stages, the model, EWC state, results so far (atomic)
@@ -26,6 +31,7 @@ from typing import Callable, Mapping, Optional
 
 import torch
 
+from .. import distributed as dist_utils
 from ..data.memory import MixedSampler, ReplayMemory
 from ..training.batches import DatasetSampler, to_policy_batch
 from ..training.checkpoint import atomic_save, build_policy, policy_state
@@ -45,6 +51,8 @@ class LearnerConfig:
     base_steps: Optional[int] = None
     policy: str = "cpu"
     policy_overrides: dict = field(default_factory=dict)
+    #: start from this trained policy checkpoint instead of a fresh model
+    base_policy: Optional[str] = None
     seed: int = 0
     fisher_batches: int = 10
     stats_batch: int = 8
@@ -75,9 +83,20 @@ class ContinualLearner:
 
     # -- pieces ---------------------------------------------------------------------------
     def _new_policy(self):
+        from ..training.checkpoint import load_policy
         from ..training.single import make_policy
 
         bounds = self.datasets[self.scenario.skills[0]].meta.get("bounds")
+        if self.config.base_policy:
+            module, ckpt = load_policy(self.config.base_policy)
+            have = [round(float(x), 6) for x in module.policy.config.scene_bounds]
+            if bounds is not None and have != [round(float(x), 6) for x in bounds]:
+                raise ValueError(f"{self.config.base_policy}: trained for scene bounds {have}, the data has {list(bounds)}")
+            if module.policy.skills:
+                raise ValueError(f"{self.config.base_policy}: already grown for skills {module.policy.skills}; "
+                                 "start from a policy without prompts")
+            self.log(f"starting from {self.config.base_policy} (trained on {ckpt.get('skills')})")
+            return module
         return make_policy(self.config.policy, bounds, self.config.seed, **self.config.policy_overrides)
 
     def _stage_config(self, stage) -> TrainConfig:
@@ -124,14 +143,16 @@ class ContinualLearner:
         selector = make_selector(self.method.selector, per_keyframe=self.method.per_keyframe,
                                  seed=self.config.seed * 1000 + stage.index)
         for skill in stage.new:
-            stats = self.sample_stats(module, skill)
-            idx = selector.select(stats)
+            idx = selector.select(self.sample_stats(module, skill)) if dist_utils.is_main() else None
+            idx = dist_utils.broadcast_object(idx)
             ds = self.datasets[skill]
             rows = ds.data[idx]
             memory.add(rows, ds.instructions_for(rows.get("episode")), skill, self.skill_ids[skill])
 
     # -- state ----------------------------------------------------------------------------
     def _save_run(self, module, memory, ewc, results, completed: int) -> None:
+        if not dist_utils.is_main():
+            return
         mem_dir = self.out / "memory"
         memory.save(mem_dir)
         atomic_save(
@@ -141,13 +162,17 @@ class ContinualLearner:
         )
         self._write_results(results)
 
-    def _write_results(self, stages: list) -> dict:
+    def _results_doc(self, stages: list) -> dict:
         doc = dict(
             scenario=self.scenario.spec, method=self.method.name, seed=self.config.seed,
             skills=list(self.scenario.skills), stages=stages,
         )
         if stages:
             doc["metrics"] = compute_metrics(stages)
+        return doc
+
+    def _write_results(self, stages: list) -> dict:
+        doc = self._results_doc(stages)
         atomic_write_text(self.out / "results.json", json.dumps(doc, indent=1))
         return doc
 
@@ -185,6 +210,8 @@ class ContinualLearner:
             self.log(f"resuming {self.method.name} on {self.scenario.spec}: {completed} stage(s) done")
         if module is None:
             module = self._new_policy()
+        #: the policy being trained (after run(): the final one)
+        self.module = module
         if ewc is None and self.method.ewc_weight > 0:
             ewc = EWCPenalty(module, self.method.ewc_weight)
 
@@ -224,15 +251,23 @@ class ContinualLearner:
 
                 ewc.consolidate(estimate_fisher(module, KeyframeActionLoss(module), draw, self.config.fisher_batches))
             module.eval()
-            success = {k: float(v) for k, v in self.evaluate(module, list(stage.learned)).items()}
+            success = None
+            if dist_utils.is_main():
+                success = {k: float(v) for k, v in self.evaluate(module, list(stage.learned)).items()}
+            success = dist_utils.broadcast_object(success)
             record = dict(
                 new=list(stage.new), learned=list(stage.learned), success=success,
                 trainable_params=trainable, total_params=total, steps=result.steps,
-                steps_to_plateau=result.steps_to_plateau, final_loss=result.final_loss,
+                steps_to_plateau=result.steps_to_plateau,
+                final_loss=None if result.final_loss != result.final_loss else result.final_loss,  # NaN: no steps
                 seconds=round(time.perf_counter() - t0, 2), memory=memory.counts(),
             )
             results.append(record)
             self._save_run(module, memory, ewc, results, stage.index + 1)
-            shutil.rmtree(stage_dir, ignore_errors=True)
+            dist_utils.barrier()
+            if dist_utils.is_main():
+                shutil.rmtree(stage_dir, ignore_errors=True)
             self.log(f"stage {stage.index} done: " + ", ".join(f"{k} {v:.2f}" for k, v in success.items()))
+        if not dist_utils.is_main():
+            return self._results_doc(results)
         return self._write_results(results)

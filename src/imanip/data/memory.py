@@ -142,6 +142,11 @@ class MixedSampler:
             texts += t
         return torch.cat(parts) if len(parts) > 1 else parts[0], texts
 
+    def reseed(self, seed: int) -> None:
+        self.new.reseed(seed)
+        if self.memory is not None:
+            self.memory.sampler.generator.manual_seed(int(seed) + 1)
+
     def state_dict(self) -> dict:
         state = {"new": self.new.state_dict()}
         if self.memory is not None:

@@ -187,6 +187,33 @@ def build_samples(env, traj: DenseTrajectory, keyframes: list[int], targets: lis
     return torch.stack(rows)
 
 
+def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_size: int) -> dict:
+    """One expert episode on ``seed``; its samples (episode index 0, renumbered later) if it succeeded."""
+    ok, traj, reason = run_expert_dense(env, seed)
+    if not ok:
+        return dict(seed=seed, ok=False, reason=reason)
+    keys, targets = keyframe_targets(traj, keyframes, env.executor.n_arm)
+    td = build_samples(env, traj, keys, targets, 0, augment_every, bounds, voxel_size, env.max_keyframes)
+    return dict(seed=seed, ok=True, samples=td, instruction=env.base.instruction, keyframes=keys,
+                agreement=_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends))
+
+
+def _make_env(env_id: str, env_kwargs: Optional[dict]):
+    from ..envs.maniskill_env import ManiSkillEnv
+
+    return ManiSkillEnv(env_id, obs_mode="state", action_mode="keyframe", **(env_kwargs or {}))
+
+
+def _record_block(env_id, seeds, keyframes, augment_every, voxel_size, env_kwargs) -> list[dict]:
+    """A worker process: attempts on consecutive seeds with its own environment."""
+    torch.set_num_threads(1)
+    env = _make_env(env_id, env_kwargs)
+    try:
+        return [_attempt(env, s, keyframes, augment_every, env.bounds.as_tuple(), voxel_size) for s in seeds]
+    finally:
+        env.close()
+
+
 def record_skill(
     skill: str,
     episodes: int,
@@ -197,44 +224,74 @@ def record_skill(
     env_kwargs: Optional[dict] = None,
     progress: Optional[Callable[[int, int], None]] = None,
     keyframes: str = "waypoints",
+    workers: int = 1,
 ):
-    """Record ``episodes`` successful demos; returns (samples TensorDict, meta, stats)."""
-    import imanip_envs
+    """Record ``episodes`` successful demos; returns (samples TensorDict, meta, stats).
 
-    from ..envs.maniskill_env import ManiSkillEnv
+    The demos are those of the first ``episodes`` seeds from ``seed`` on whose expert run
+    succeeds, whatever ``workers`` is: with several workers, processes attempt blocks of
+    consecutive seeds side by side and the results are taken in seed order.
+    """
+    import imanip_envs
 
     if episodes <= 0:
         raise ValueError(f"record: --episodes must be positive, got {episodes}")
     if keyframes not in KEYFRAME_SOURCES:
         raise ValueError(f"record: keyframes must be one of {KEYFRAME_SOURCES}, got {keyframes!r}")
+    if workers < 1:
+        raise ValueError(f"record: workers must be >= 1, got {workers}")
     env_id = imanip_envs.env_id(skill)
     skill_name = imanip_envs.SKILLS[skill].skill_name if skill in imanip_envs.SKILLS else skill
-    env = ManiSkillEnv(env_id, obs_mode="state", action_mode="keyframe", **(env_kwargs or {}))
+    env = _make_env(env_id, env_kwargs)
     bounds = env.bounds.as_tuple()
     stats = RecordStats(skill=skill_name)
     max_attempts = max_attempts or max(3 * episodes, episodes + 10)
     chunks, seeds, instructions, episode_keyframes = [], [], [], []
     t0 = time.perf_counter()
+    pool = None
+    if workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+
+    def attempts(block):
+        if pool is None:
+            for s in block:  # one at a time, so progress moves with every demo
+                yield _attempt(env, s, keyframes, augment_every, bounds, voxel_size)
+            return
+        parts = [block[w::workers] for w in range(workers)]
+        futures = [pool.submit(_record_block, env_id, part, keyframes, augment_every, voxel_size, env_kwargs)
+                   for part in parts if part]
+        yield from sorted((r for f in futures for r in f.result()), key=lambda r: r["seed"])
+
     s = seed
-    while stats.succeeded < episodes and stats.attempted < max_attempts:
-        stats.attempted += 1
-        ok, traj, reason = run_expert_dense(env, s)
-        if ok:
-            keys, targets = keyframe_targets(traj, keyframes, env.executor.n_arm)
-            td = build_samples(env, traj, keys, targets, stats.succeeded, augment_every, bounds, voxel_size,
-                               env.max_keyframes)
-            chunks.append(td)
-            seeds.append(s)
-            instructions.append(env.base.instruction)
-            episode_keyframes.append(keys)
-            stats.keyframes.append(len(keys))
-            stats.waypoint_agreement.append(_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends))
-            stats.succeeded += 1
-        else:
-            stats.failures[s] = reason
-        if progress is not None:
-            progress(stats.succeeded, stats.attempted)
-        s += 1
+    try:
+        while stats.succeeded < episodes and stats.attempted < max_attempts:
+            need = episodes - stats.succeeded
+            block = list(range(s, s + min(max(need, workers), max_attempts - stats.attempted)))
+            for r in attempts(block):
+                if stats.succeeded >= episodes:
+                    break  # later seeds of the block are not used, nor counted
+                stats.attempted += 1
+                if r["ok"]:
+                    td = r["samples"]
+                    td["episode"] = torch.full_like(td["episode"], stats.succeeded)
+                    chunks.append(td)
+                    seeds.append(r["seed"])
+                    instructions.append(r["instruction"])
+                    episode_keyframes.append(r["keyframes"])
+                    stats.keyframes.append(len(r["keyframes"]))
+                    stats.waypoint_agreement.append(r["agreement"])
+                    stats.succeeded += 1
+                else:
+                    stats.failures[r["seed"]] = r["reason"]
+                if progress is not None:
+                    progress(stats.succeeded, stats.attempted)
+            s = block[-1] + 1
+    finally:
+        if pool is not None:
+            pool.shutdown()
     stats.seconds = time.perf_counter() - t0
     if stats.succeeded < episodes:
         env.close()

@@ -335,6 +335,19 @@ class VoxelPolicyModule(TensorDictModuleBase):
         self.q_keys = {k: (out_prefix, k) for k in heads}
         self.features_key = features_key
         self.out_keys = [*self.q_keys.values(), features_key]
+        # Set with object.__setattr__: a wrapper (DDP) is not a submodule, so the state
+        # dict keeps its keys whether or not training runs distributed.
+        object.__setattr__(self, "_runner", None)
+
+    @contextlib.contextmanager
+    def running_through(self, wrapper):
+        """Inside the block, forward passes go through ``wrapper`` (``DistributedDataParallel``
+        around ``self.policy``), which must take and return what the policy does."""
+        object.__setattr__(self, "_runner", wrapper)
+        try:
+            yield self
+        finally:
+            object.__setattr__(self, "_runner", None)
 
     # Convenience pass-throughs, so training code can hold only the module.
     def parameter_groups(self):
@@ -383,7 +396,7 @@ class VoxelPolicyModule(TensorDictModuleBase):
             texts = _instructions_list(instructions, b, key=repr(self.instruction_key))
         except ValueError as err:
             raise ValueError(f"VoxelPolicyModule: {err}") from None
-        out = self.policy(points, colors, low_dim, texts, mask)
+        out = (self._runner or self.policy)(points, colors, low_dim, texts, mask)
         for name, key in self.q_keys.items():
             td.set(key, out[name][0] if unbatched else out[name])
         td.set(self.features_key, out["features"][0] if unbatched else out["features"])

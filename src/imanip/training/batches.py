@@ -126,6 +126,10 @@ class DatasetSampler:
         inverse[torch.cat(order)] = torch.arange(len(flat))
         return batch[inverse], [texts[i] for i in inverse.tolist()]
 
+    def reseed(self, seed: int) -> None:
+        """Start a new random stream (each rank of a distributed run draws its own)."""
+        self.generator.manual_seed(int(seed))
+
     def state_dict(self) -> dict:
         return {"generator": self.generator.get_state()}
 

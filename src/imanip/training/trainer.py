@@ -6,6 +6,11 @@ EWC, ...), steps the optimiser under a warm-up + cosine schedule, shows a progre
 with the loss and steps/s, logs scalars, and checkpoints everything needed to resume
 mid-stage and reach the same result: model, optimiser, scheduler, sampler and RNG
 states, the loss history.
+
+Under ``torchrun`` (see :mod:`imanip.distributed`) the policy trains inside
+``DistributedDataParallel``: ``batch_size`` is the global batch, each rank draws its
+share from its own random stream (rank 0's is the one-process stream), gradients are
+averaged, and checkpoints hold every rank's sampler and RNG states, written by rank 0.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 import torch
 
+from .. import distributed as dist_utils
 from .batches import to_policy_batch
 from .checkpoint import atomic_save, policy_state
 
@@ -44,6 +50,9 @@ class TrainConfig:
     checkpoint_every: int = 250
     seed: int = 0
     progress: bool = True
+    #: DDP's find_unused_parameters: only for methods whose losses leave trainable
+    #: parameters without a gradient in some steps (it costs a graph traversal per step)
+    find_unused_parameters: bool = False
 
     def __post_init__(self):
         if self.steps < 0 or self.batch_size <= 0:
@@ -121,7 +130,22 @@ class StageTrainer:
             raise ValueError("StageTrainer: no trainable parameters (everything is frozen)")
         self.optimizer = self._make_optimizer()
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self._lr_factor)
-        self.aug_generator = torch.Generator().manual_seed(config.seed + 1)
+        self.world = dist_utils.world_size()
+        if config.batch_size % self.world:
+            raise ValueError(f"StageTrainer: the global batch {config.batch_size} does not split over {self.world} ranks")
+        self.local_batch = config.batch_size // self.world
+        self.aug_generator = torch.Generator().manual_seed(dist_utils.rank_seed(config.seed) + 1)
+        if dist_utils.rank() > 0:
+            if not hasattr(sampler, "reseed"):
+                raise ValueError(f"StageTrainer: a distributed run needs a sampler with reseed(); got {type(sampler).__name__}")
+            sampler.reseed(dist_utils.rank_seed(config.seed))
+        self.ddp = None
+        if self.world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            # Built after growth and freezing: DDP reduces exactly the parameters that
+            # require gradients now, so frozen groups cost no communication.
+            self.ddp = DistributedDataParallel(module.policy, find_unused_parameters=config.find_unused_parameters)
         self.augmentation = None
         if config.augment:
             from ..objectives.augmentation import SE3Augmentation
@@ -154,18 +178,22 @@ class StageTrainer:
         return c.min_lr_fraction + (1 - c.min_lr_fraction) * 0.5 * (1 + math.cos(math.pi * min(t, 1.0)))
 
     # -- state ----------------------------------------------------------------------------
+    def _rank_state(self) -> dict:
+        return dict(sampler=self.sampler.state_dict(), aug_generator=self.aug_generator.get_state(), rng=_rng_state())
+
     def state_dict(self) -> dict:
+        """The resumable state (a collective call when distributed: every rank must call it)."""
         state = dict(
             policy=policy_state(self.module),
             optimizer=self.optimizer.state_dict(),
             scheduler=self.scheduler.state_dict(),
             step=self.step,
             history=list(self.history),
-            sampler=self.sampler.state_dict(),
-            aug_generator=self.aug_generator.get_state(),
-            rng=_rng_state(),
             config=asdict(self.config),
+            **self._rank_state(),
         )
+        if self.world > 1:
+            state["ranks"] = dist_utils.gather_objects(self._rank_state())
         for i, loss in enumerate(self.losses):
             if hasattr(loss, "trainer_state"):
                 state[f"loss_{i}"] = loss.trainer_state()
@@ -179,13 +207,23 @@ class StageTrainer:
         self.scheduler.load_state_dict(state["scheduler"])
         self.step = int(state["step"])
         self.history = list(state["history"])
-        self.sampler.load_state_dict(state["sampler"])
-        self.aug_generator.set_state(state["aug_generator"])
-        _set_rng_state(state["rng"])
+        ranks = state.get("ranks", [state])
+        if len(ranks) != self.world:
+            raise ValueError(
+                f"StageTrainer: the checkpoint was written by {len(ranks)} rank(s); resume it with {len(ranks)}, "
+                f"not {self.world}"
+            )
+        own = ranks[dist_utils.rank()]
+        self.sampler.load_state_dict(own["sampler"])
+        self.aug_generator.set_state(own["aug_generator"])
+        _set_rng_state(own["rng"])
 
     def save(self) -> None:
         if self.checkpoint is not None:
-            atomic_save(self.state_dict(), self.checkpoint)
+            state = self.state_dict()
+            if dist_utils.is_main():
+                atomic_save(state, self.checkpoint)
+            dist_utils.barrier()
 
     def try_resume(self) -> bool:
         if self.checkpoint is None or not self.checkpoint.is_file():
@@ -196,7 +234,7 @@ class StageTrainer:
 
     # -- loop -----------------------------------------------------------------------------
     def train_step(self) -> dict:
-        samples, texts = self.sampler.draw(self.config.batch_size)
+        samples, texts = self.sampler.draw(self.local_batch)
         batch = to_policy_batch(samples, texts, self.bounds, self.voxel_size)
         if self.augmentation is not None:
             batch = self.augmentation(batch)
@@ -212,7 +250,14 @@ class StageTrainer:
             torch.nn.utils.clip_grad_norm_(self.params, self.config.grad_clip)
         self.optimizer.step()
         self.scheduler.step()
-        return {k: float(v.detach()) for k, v in terms.items()} | {"loss": float(total.detach())}
+        scalars = {k: v.detach().float().reshape(()) for k, v in terms.items()} | {"loss": total.detach().float()}
+        if self.world > 1:
+            # The global batch's loss, identical on every rank (one small all-reduce).
+            names = sorted(scalars)
+            stacked = torch.stack([scalars[k] for k in names])
+            torch.distributed.all_reduce(stacked)
+            scalars = dict(zip(names, stacked / self.world))
+        return {k: float(v) for k, v in scalars.items()}
 
     def fit(self, resume: bool = True, stop_after: Optional[int] = None) -> TrainResult:
         """Train to ``config.steps`` (resuming from the checkpoint when there is one).
@@ -221,10 +266,17 @@ class StageTrainer:
         """
         if resume:
             self.try_resume()
+        if self.ddp is not None:
+            with self.module.running_through(self.ddp):
+                return self._fit(stop_after)
+        return self._fit(stop_after)
+
+    def _fit(self, stop_after: Optional[int]) -> TrainResult:
         self.module.train()
         c = self.config
+        main = dist_utils.is_main()
         bar = None
-        if c.progress:
+        if c.progress and main:
             from tqdm import tqdm
 
             bar = tqdm(total=c.steps, initial=self.step, desc=self.tag, unit="step", leave=False)
@@ -235,7 +287,7 @@ class StageTrainer:
             last = self.train_step()
             self.history.append(last["loss"])
             self.step += 1
-            if self.logger is not None and self.step % c.log_every == 0:
+            if main and self.logger is not None and self.step % c.log_every == 0:
                 for key, value in last.items():
                     self.logger.log_scalar(f"{self.tag}/{key}", value, step=self.step)
             if bar is not None:
