@@ -35,6 +35,8 @@ def synthetic_batch(cfg: PolicyConfig, batch: int, seed: int = 0) -> TensorDict:
     lo, hi = torch.tensor(cfg.scene_bounds[:3]), torch.tensor(cfg.scene_bounds[3:])
     points = lo + torch.rand(batch, POINTS, 3, generator=g) * (hi - lo)
     v = cfg.voxel_size
+    trans_idx = torch.randint(0, v, (batch, 3), generator=g)
+    position = lo + (trans_idx + torch.rand(batch, 3, generator=g)) * (hi - lo) / v
     return TensorDict(
         {
             "obs": {
@@ -44,7 +46,8 @@ def synthetic_batch(cfg: PolicyConfig, batch: int, seed: int = 0) -> TensorDict:
             },
             "instruction": ["pick up the red cube and put it in the drawer"] * batch,
             "action": {
-                "trans_idx": torch.randint(0, v, (batch, 3), generator=g),
+                "trans_idx": trans_idx,
+                "position": position,
                 "rot_idx": torch.randint(0, cfg.rotation_bins, (batch, 3), generator=g),
                 "grip": torch.randint(0, 2, (batch,), generator=g),
                 "collision": torch.randint(0, 2, (batch,), generator=g),

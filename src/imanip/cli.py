@@ -113,6 +113,7 @@ def _cmd_train(args) -> int:
         result = train_policy(
             data=args.data, out=args.out, config=args.config, steps=args.steps, batch_size=args.batch_size,
             lr=args.lr, seed=args.seed, resume=args.resume, augment=not args.no_augment,
+            balance=args.balance, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
         )
     except (FileNotFoundError, ValueError) as exc:
         print(f"imanip train: {exc}", file=sys.stderr)
@@ -272,6 +273,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-augment", action="store_true")
+    p.add_argument("--balance", choices=["keyframe", "uniform"], default="keyframe",
+                   help="batches: every skill and keyframe index equally often, or every stored sample")
+    p.add_argument("--warmup-steps", type=int, default=100)
+    p.add_argument("--grad-clip", type=float, default=1.0, help="clip the gradient norm to this (0: off)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/trainer.pt")
     p.set_defaults(func=_cmd_train)
 

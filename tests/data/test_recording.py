@@ -131,3 +131,13 @@ def test_worker_processes_record_the_same_demos(recorded):
     assert stats.attempted == 2 and torch.equal(par["episode"], samples["episode"])
     assert torch.equal(par["action", "trans_idx"], samples["action", "trans_idx"])
     assert (par["obs", "rgb"].float() - samples["obs", "rgb"].float()).abs().mean() < 1.0
+
+
+def test_replay_command(recorded, capsys):
+    from imanip.cli import main
+
+    path, _, _, _ = recorded
+    assert main(["replay", str(path), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rows[0]["skill"] == "open_drawer" and rows[0]["success"] == 1.0
+    assert main(["replay", str(path.parent / "missing")]) == 1

@@ -28,12 +28,15 @@ def make_policy(config: str = "cpu", bounds=None, seed: int = 0, **overrides):
     return VoxelPolicyModule(VoxelPolicy(factory(**overrides)))
 
 
-def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=3e-4, seed=0, resume=False, augment=True) -> dict:
+def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=3e-4, seed=0, resume=False, augment=True,
+                 balance="keyframe", warmup_steps=100, grad_clip=1.0) -> dict:
     from torchrl.record.loggers.csv import CSVLogger
 
+    from .. import distributed as dist_utils
     from ..data.dataset import KeyframeDataset
     from ..objectives.action_loss import KeyframeActionLoss
 
+    dist_utils.init_from_env()  # under torchrun: data-parallel, rank 0 writes
     datasets = [KeyframeDataset.load(d) for d in data]
     bounds = datasets[0].meta["bounds"]
     for d in datasets[1:]:
@@ -43,16 +46,18 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=3e-4, see
     out.mkdir(parents=True, exist_ok=True)
     module = make_policy(config, bounds, seed)
     skills = list(dict.fromkeys(d.skill for d in datasets))
-    cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, seed=seed, augment=augment)
+    cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, seed=seed, augment=augment, warmup_steps=warmup_steps,
+                      grad_clip=grad_clip or None)
     trainer = StageTrainer(
-        module, [KeyframeActionLoss(module)], DatasetSampler(datasets, seed=seed), cfg,
+        module, [KeyframeActionLoss(module)], DatasetSampler(datasets, seed=seed, balance=balance), cfg,
         checkpoint=out / "trainer.pt", logger=CSVLogger("train", log_dir=str(out / "logs")),
     )
     if not resume and trainer.checkpoint.exists():
         raise ValueError(f"{trainer.checkpoint} exists: pass --resume to continue it, or choose another --out")
     t = time.perf_counter()
     result = trainer.fit(resume=resume)
-    save_policy(module, out / "policy.pt", skills=skills, bounds=bounds)
+    if dist_utils.is_main():
+        save_policy(module, out / "policy.pt", skills=skills, bounds=bounds)
     summary = dict(
         out=str(out), skills=skills, steps=result.steps, final_loss=round(result.final_loss, 4),
         steps_to_plateau=result.steps_to_plateau, seconds=round(time.perf_counter() - t, 1),
@@ -61,5 +66,6 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=3e-4, see
         trainable_params=sum(p.numel() for p in module.parameters() if p.requires_grad),
         total_params=sum(p.numel() for p in module.parameters()),
     )
-    (out / "train.json").write_text(json.dumps(summary, indent=1))
+    if dist_utils.is_main():
+        (out / "train.json").write_text(json.dumps(summary, indent=1))
     return summary

@@ -40,7 +40,10 @@ class TrainConfig:
     warmup_steps: int = 100
     schedule: str = "cosine"  # cosine | constant
     min_lr_fraction: float = 0.05
-    grad_clip: Optional[float] = 10.0
+    #: the global gradient norm is clipped to this. With Adam, whose steps do not scale with
+    #: the gradient, clipping mostly bounds the rare spike that would otherwise wreck the
+    #: moment estimates: multi-task runs at batch 4 diverged after 3-5k steps with 10.0.
+    grad_clip: Optional[float] = 1.0
     augment: bool = True
     translation_fraction: float = 0.125
     max_yaw_deg: float = 45.0
@@ -246,8 +249,9 @@ class StageTrainer:
         total = sum(v for k, v in terms.items() if k.startswith("loss_"))
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
+        grad_norm = None
         if self.config.grad_clip:
-            torch.nn.utils.clip_grad_norm_(self.params, self.config.grad_clip)
+            grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.config.grad_clip)
         self.optimizer.step()
         self.scheduler.step()
         scalars = {k: v.detach().float().reshape(()) for k, v in terms.items()} | {"loss": total.detach().float()}
@@ -257,6 +261,8 @@ class StageTrainer:
             stacked = torch.stack([scalars[k] for k in names])
             torch.distributed.all_reduce(stacked)
             scalars = dict(zip(names, stacked / self.world))
+        if grad_norm is not None:
+            scalars["grad_norm"] = grad_norm  # before clipping; the same on every rank (averaged gradients)
         return {k: float(v) for k, v in scalars.items()}
 
     def fit(self, resume: bool = True, stop_after: Optional[int] = None) -> TrainResult:
