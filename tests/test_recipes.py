@@ -59,3 +59,15 @@ def test_quickstart_smoke_end_to_end(simulator, tmp_path):
     assert set(doc["stages"][1]["success"]) == {"open_drawer", "turn_tap", "slide_block"}
     assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
     assert (tmp_path / "run" / "imanip_seed0" / "report.md").is_file()
+
+
+def test_policy_digest_tells_policies_apart():
+    from imanip.experiment import policy_digest
+    from imanip.training.single import make_policy
+
+    a, b = make_policy("cpu", seed=0), make_policy("cpu", seed=0)
+    assert policy_digest(a) == policy_digest(b)
+    b.add_prompts(["x"])
+    assert policy_digest(a) != policy_digest(b)
+    c = make_policy("cpu", seed=1)
+    assert policy_digest(a) != policy_digest(c)

@@ -74,13 +74,37 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, ke
     return out
 
 
+def policy_digest(module) -> str:
+    """A fingerprint of a policy's weights and growth (equal digests: the same policy)."""
+    import hashlib
+
+    import torch
+
+    h = hashlib.sha1(json.dumps(module.policy.growth_log, sort_keys=True).encode())
+    for name, tensor in module.policy.state_dict().items():
+        h.update(name.encode())
+        # Raw bytes (any dtype, bfloat16 included).
+        h.update(tensor.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
 def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None):
+    """Closed-loop success per skill. Results are remembered per (policy digest, skill): methods
+    that start from the same base policy evaluate its stage once (the seeds are fixed, so a
+    second evaluation would repeat the first exactly)."""
     from tqdm import tqdm
 
     from .evaluation import evaluate_skills
 
+    cache: dict = {}
+
     def evaluate(module, skills):
-        bar = tqdm(total=episodes * len(skills), desc="evaluate", unit="ep", leave=False, file=sys.stderr)
+        digest = policy_digest(module)
+        known = {s: cache[(digest, s)] for s in skills if (digest, s) in cache}
+        todo = [s for s in skills if s not in known]
+        if not todo:
+            return known
+        bar = tqdm(total=episodes * len(todo), desc="evaluate", unit="ep", leave=False, file=sys.stderr)
         done = {}
 
         def progress(skill, n, ok):
@@ -90,10 +114,12 @@ def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None):
             bar.refresh()
 
         try:
-            res = evaluate_skills(module, skills, episodes, max_keyframes=max_keyframes, progress=progress, workers=workers)
+            res = evaluate_skills(module, todo, episodes, max_keyframes=max_keyframes, progress=progress, workers=workers)
         finally:
             bar.close()
-        return {s: r["success"] for s, r in res.items() if not s.startswith("_")}
+        for s in todo:
+            cache[(digest, s)] = res[s]["success"]
+        return {s: known[s] if s in known else res[s]["success"] for s in skills}
 
     return evaluate
 
@@ -183,6 +209,7 @@ def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dic
     with dist_utils.main_first():
         datasets = prepare_datasets(scenario.skills, int(cfg["demos"]), cfg["data_dir"])
     main = dist_utils.is_main()
+    evaluate = sim_evaluator(int(cfg["episodes"]), int(cfg["max_keyframes"]))
     docs = []
     for method in methods:
         for seed in cfg["seeds"]:
@@ -206,7 +233,7 @@ def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dic
                                  base_policy=cfg.get("base_policy") or None)
             log(f"{method.name} seed {seed} on {scenario.spec}: {list(scenario.skills)}")
             learner = ContinualLearner(
-                scenario, method, datasets, sim_evaluator(int(cfg["episodes"]), int(cfg["max_keyframes"])), run_dir,
+                scenario, method, datasets, evaluate, run_dir,
                 lcfg, logger=make_logger(cfg.get("logger", "csv"), run_dir, f"{method.name}_seed{seed}"), log=log,
             )
             doc = learner.run(resume=resume)

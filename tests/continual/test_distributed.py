@@ -47,7 +47,9 @@ def test_one_ddp_step_equals_one_step_on_the_union_of_the_ranks_batches(tmp_path
     module.train()
     out = KeyframeActionLoss(module)(batch)
     sum(v for k, v in out.items() if k.startswith("loss_")).backward()
-    torch.nn.utils.clip_grad_norm_(list(module.parameters()), 10.0)
+    from imanip.training import TrainConfig
+
+    torch.nn.utils.clip_grad_norm_(list(module.parameters()), TrainConfig().grad_clip)
     opt = torch.optim.SGD(module.parameters(), lr=3e-4, momentum=0.9, weight_decay=1e-6)
     opt.step()
     single = module.policy.state_dict()
