@@ -73,7 +73,9 @@ def _worker(policy_state, skill, indices, max_keyframes, seed_base):
     # Each worker is one of the machine's cores: no intra-op threads fighting each other.
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    module = build_policy(policy_state)
+    # A rebuilt module starts in training mode: without eval() its dropout would make the
+    # workers' episodes differ from one process's.
+    module = build_policy(policy_state).eval()
     return skill, _run_episodes(module, skill, indices, max_keyframes, seed_base)
 
 
