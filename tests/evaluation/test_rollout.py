@@ -9,8 +9,18 @@ pytestmark = pytest.mark.sim
 
 def test_episodes_are_reproducible_and_workers_do_not_change_results(simulator):
     module = make_policy("cpu", seed=0)
-    one = evaluate_skills(module, ["open_drawer"], episodes=2, max_keyframes=2, workers=1)
-    two = evaluate_skills(module, ["open_drawer"], episodes=2, max_keyframes=2, workers=2)
+    # Workers compute with one thread each; bf16 sums depend on how a reduction is split over
+    # threads, and an untrained policy's near-tied logits would turn that into another keyframe.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        # Screw motions only: RRT-Connect's random stream is process-wide and cannot be seeded.
+        one = evaluate_skills(module, ["open_drawer"], episodes=2, max_keyframes=2, workers=1,
+                              executor_kwargs=dict(planner="screw"))
+    finally:
+        torch.set_num_threads(threads)
+    two = evaluate_skills(module, ["open_drawer"], episodes=2, max_keyframes=2, workers=2,
+                          executor_kwargs=dict(planner="screw"))
     assert one["open_drawer"]["per_episode"] == two["open_drawer"]["per_episode"]
     assert one["open_drawer"]["keyframes_mean"] == two["open_drawer"]["keyframes_mean"]
     assert 0 <= one["open_drawer"]["success"] <= 1

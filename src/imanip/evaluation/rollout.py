@@ -34,14 +34,16 @@ def policy_action(module, obs: TensorDict) -> torch.Tensor:
     return as_env_action(decode_action(out, cfg.scene_bounds, cfg.rotation_resolution))[0]
 
 
-def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: int, video_dir=None, progress=None):
+def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: int, video_dir=None, progress=None,
+                  executor_kwargs=None):
     """Episodes ``indices`` of one skill: [(index, success, keyframes, failure reason)]."""
     import imanip_envs
 
     from ..envs.maniskill_env import ManiSkillEnv
 
     cls = imanip_envs.SKILLS[skill]
-    env = ManiSkillEnv(imanip_envs.env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes)
+    env = ManiSkillEnv(imanip_envs.env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes,
+                       executor_kwargs=executor_kwargs)
     count = cls.num_variations()
     out = []
     try:
@@ -65,7 +67,7 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
     return out
 
 
-def _worker(policy_state, skill, indices, max_keyframes, seed_base):
+def _worker(policy_state, skill, indices, max_keyframes, seed_base, executor_kwargs=None):
     import os
 
     from ..training.checkpoint import build_policy
@@ -76,7 +78,7 @@ def _worker(policy_state, skill, indices, max_keyframes, seed_base):
     # A rebuilt module starts in training mode: without eval() its dropout would make the
     # workers' episodes differ from one process's.
     module = build_policy(policy_state).eval()
-    return skill, _run_episodes(module, skill, indices, max_keyframes, seed_base)
+    return skill, _run_episodes(module, skill, indices, max_keyframes, seed_base, executor_kwargs=executor_kwargs)
 
 
 def default_workers() -> int:
@@ -96,11 +98,15 @@ def evaluate_skills(
     video_dir: Optional[str] = None,
     progress: Optional[Callable[[str, int, int], None]] = None,
     workers: Optional[int] = None,
+    executor_kwargs: Optional[dict] = None,
 ) -> dict:
     """Success per skill: ``{skill: {"success": rate, "successes": k, "episodes": n, ...}}``.
 
     With ``workers > 1`` the episodes are spread over processes (each loads the policy
-    and builds its own environments); the seeds, hence the results, do not change.
+    and builds its own environments); the seeds fix the scenes. RRT-Connect draws from
+    OMPL's process-wide random stream (mplib 0.1.1 cannot seed it), so episodes that need it
+    may plan differently in another process; ``executor_kwargs=dict(planner="screw")``
+    makes every move deterministic.
     """
     import imanip_envs
 
@@ -115,7 +121,8 @@ def evaluate_skills(
     per_skill: dict = {s: [] for s in skills}
     if workers <= 1 or video_dir:
         for skill in skills:
-            per_skill[skill] = _run_episodes(module, skill, range(episodes), max_keyframes, seed_base, video_dir, progress)
+            per_skill[skill] = _run_episodes(module, skill, range(episodes), max_keyframes, seed_base, video_dir, progress,
+                                             executor_kwargs)
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -125,7 +132,8 @@ def evaluate_skills(
         state = policy_state(module)
         chunks = [(s, list(range(episodes))[w::workers]) for s in skills for w in range(workers)]
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(_worker, state, s, idx, max_keyframes, seed_base) for s, idx in chunks if idx]
+            futures = [pool.submit(_worker, state, s, idx, max_keyframes, seed_base, executor_kwargs)
+                       for s, idx in chunks if idx]
             for fut in as_completed(futures):
                 skill, rows = fut.result()
                 per_skill[skill] += rows
