@@ -8,6 +8,16 @@ import sys
 from pathlib import Path
 
 
+def _fail(command: str, exc: BaseException) -> int:
+    """One line naming the command and the problem; exit 2 when the simulator cannot run, else 1."""
+    from .doctor import SimulatorUnavailable
+
+    # str(KeyError) quotes its message; other errors print as they are.
+    message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+    print(f"imanip {command}: {message}", file=sys.stderr)
+    return 2 if isinstance(exc, SimulatorUnavailable) else 1
+
+
 def _cmd_doctor(args) -> int:
     from .doctor import format_report, run_checks
 
@@ -26,8 +36,7 @@ def _cmd_smoke(args) -> int:
     try:
         result = run_smoke(out=args.out, seed=args.seed, task=args.task)
     except SimulatorUnavailable as exc:
-        print(f"imanip smoke: {exc}", file=sys.stderr)
-        return 2
+        return _fail("smoke", exc)
     print(json.dumps(result))
     return 0 if result["success"] else 1
 
@@ -68,11 +77,9 @@ def _cmd_record(args) -> int:
             keyframes=args.keyframes, workers=args.workers,
         )
     except SimulatorUnavailable as exc:
-        print(f"imanip record: {exc}", file=sys.stderr)
-        return 2
+        return _fail("record", exc)
     except (KeyError, ValueError, RuntimeError) as exc:
-        print(f"imanip record: {exc.args[0] if exc.args else exc}", file=sys.stderr)
-        return 1
+        return _fail("record", exc)
     finally:
         bar.close()
     KeyframeDataset(samples, meta).save(args.out)
@@ -92,11 +99,9 @@ def _cmd_replay(args) -> int:
         try:
             result = replay_dataset(KeyframeDataset.load(path), episodes=args.episodes)
         except SimulatorUnavailable as exc:
-            print(f"imanip replay: {exc}", file=sys.stderr)
-            return 2
+            return _fail("replay", exc)
         except (FileNotFoundError, KeyError, ValueError) as exc:
-            print(f"imanip replay: {exc.args[0] if exc.args else exc}", file=sys.stderr)
-            return 1
+            return _fail("replay", exc)
         rows.append(result)
         if not args.json:
             print(f"{result['skill']:<20} {sum(result['per_episode']):>3}/{result['episodes']:<3} "
@@ -116,8 +121,7 @@ def _cmd_train(args) -> int:
             balance=args.balance, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
         )
     except (FileNotFoundError, ValueError) as exc:
-        print(f"imanip train: {exc}", file=sys.stderr)
-        return 1
+        return _fail("train", exc)
     print(json.dumps(result))
     return 0
 
@@ -132,8 +136,7 @@ def _cmd_eval(args) -> int:
     try:
         module, ckpt = load_policy(args.checkpoint)
     except (FileNotFoundError, ValueError) as exc:
-        print(f"imanip eval: {exc}", file=sys.stderr)
-        return 1
+        return _fail("eval", exc)
     skills = [s.strip() for s in args.skills.split(",")] if args.skills else list(ckpt.get("skills", []))
     if not skills:
         print("imanip eval: no --skills given and the checkpoint names none", file=sys.stderr)
@@ -150,11 +153,9 @@ def _cmd_eval(args) -> int:
             workers=args.workers,
         )
     except SimulatorUnavailable as exc:
-        print(f"imanip eval: {exc}", file=sys.stderr)
-        return 2
+        return _fail("eval", exc)
     except KeyError as exc:
-        print(f"imanip eval: {exc.args[0]}", file=sys.stderr)
-        return 1
+        return _fail("eval", exc)
     finally:
         bar.close()
     seconds = results.pop("_seconds", None)
@@ -170,6 +171,7 @@ def _cmd_eval(args) -> int:
 
 
 def _cmd_run(args) -> int:
+    from .distributed import init_from_env
     from .doctor import SimulatorUnavailable
     from .recipes import load_recipe, resolve_config
 
@@ -177,21 +179,16 @@ def _cmd_run(args) -> int:
         recipe = load_recipe(args.recipe)
         cfg = resolve_config(recipe, args.set or [])
     except (FileNotFoundError, ValueError) as exc:
-        print(f"imanip run: {exc}", file=sys.stderr)
-        return 1
+        return _fail("run", exc)
     out = args.out or f"runs/{Path(args.recipe).stem}_{cfg.get('budget', 'cpu')}"
-    from .distributed import init_from_env
-
     # Under torchrun (WORLD_SIZE > 1) every rank joins the process group here.
     init_from_env()
     try:
         recipe.main(cfg, out, args.resume)
     except SimulatorUnavailable as exc:
-        print(f"imanip run: {exc}", file=sys.stderr)
-        return 2
+        return _fail("run", exc)
     except (KeyError, ValueError, FileNotFoundError) as exc:
-        print(f"imanip run: {exc.args[0] if exc.args else exc}", file=sys.stderr)
-        return 1
+        return _fail("run", exc)
     return 0
 
 
@@ -203,8 +200,7 @@ def _cmd_report(args) -> int:
     try:
         docs = [load_run(p) for p in args.runs]
     except (FileNotFoundError, ValueError) as exc:
-        print(f"imanip report: {exc}", file=sys.stderr)
-        return 1
+        return _fail("report", exc)
     if len(docs) == 1:
         doc = docs[0]
         if args.json:

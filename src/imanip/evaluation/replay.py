@@ -19,12 +19,15 @@ def episode_actions(dataset, episode: int) -> torch.Tensor:
     rows = (data["episode"] == episode) & data["is_keyframe_obs"]
     if not bool(rows.any()):
         raise KeyError(f"{dataset.skill}: no keyframe samples for episode {episode}")
+    from ..models.actions import as_env_action
+
     sel = data[rows]
-    order = torch.argsort(sel["keyframe_idx"])
-    a = sel["action"][order]
-    return torch.cat(
-        [a["position"], a["quaternion"], a["grip"].float()[:, None], a["collision"].float()[:, None]], dim=-1
-    )
+    a = sel["action"][torch.argsort(sel["keyframe_idx"])]
+    return as_env_action(TensorDict(
+        dict(position=a["position"], quaternion=a["quaternion"], gripper_open=a["grip"].bool(),
+             ignore_collision=a["collision"].bool()),
+        batch_size=a.batch_size,
+    ))
 
 
 def replay_dataset(dataset, episodes: Optional[int] = None, max_keyframes: int = 25) -> dict:
