@@ -1,6 +1,7 @@
 """Training-step throughput of the voxel policy on synthetic keyframes; prints one JSON object.
 
-    python benchmarks/train_step.py            # cpu at batch 1 and 4, voxeliser, paper (guarded)
+    python benchmarks/train_step.py            # cpu at batch 1 and 4 (with and without the
+                                               # learning changes), voxeliser, paper (guarded)
     python benchmarks/train_step.py --no-paper
 
 One step = voxelise a 16k-point cloud per sample (one 128x128 camera), forward,
@@ -105,9 +106,13 @@ def time_ms(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats * 1e3
 
 
-def bench_cpu(seconds: float) -> dict:
+#: the cpu size without the three learning changes (PerAct's own conv stacks and heads)
+PERACT_HEADS = dict(conv_norm=None, proprio_to_heads=False, head_norm=False, local_features=False)
+
+
+def bench_cpu(seconds: float, **overrides) -> dict:
     torch.manual_seed(0)
-    cfg = PolicyConfig.cpu()
+    cfg = PolicyConfig.cpu(**overrides)
     policy = VoxelPolicy(cfg).train()
     step, opt_name = make_trainer(policy)
     out = {
@@ -201,6 +206,10 @@ def main(argv=None) -> None:
         return
     result = {"torch": torch.__version__, "threads": torch.get_num_threads(), "load_avg_1m_start": os.getloadavg()[0]}
     result["cpu"] = bench_cpu(args.seconds)
+    # Same run, same load: what GroupNorm and the proprio/LayerNorm heads cost.
+    result["cpu_without_learning_changes"] = bench_cpu(args.seconds, **PERACT_HEADS)
+    result["learning_changes_step_ratio_b1"] = round(
+        result["cpu"]["steps_per_s_b1"]["median"] / result["cpu_without_learning_changes"]["steps_per_s_b1"]["median"], 3)
     result["voxelizer_ms_16k_points"] = bench_voxelizer()
     result["paper"] = bench_paper(args.paper_timeout) if args.paper else {"status": "skipped"}
     result["peak_rss_mb"] = {

@@ -19,7 +19,7 @@ CONFIG = dict(
 
 BUDGETS = {
     "smoke": dict(demos=1, base_steps=10, steps=5, batch_size=2, warmup_steps=2, episodes=1, max_keyframes=4),
-    "cpu": dict(demos=10, base_steps=2000, steps=800, batch_size=4, warmup_steps=100, episodes=10),
+    "cpu": dict(demos=20, base_steps=2500, steps=800, batch_size=4, warmup_steps=200, episodes=10),
     "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper"),
 }
 

@@ -162,11 +162,12 @@ def _cmd_eval(args) -> int:
     if args.json:
         print(json.dumps(dict(results, seconds=seconds)))
     else:
-        print(f"{'skill':<18} {'success':>8} {'episodes':>9}")
+        print(f"{'skill':<18} {'success':>8} {'episodes':>9} {'s/episode':>10}  failures")
         for skill, r in results.items():
-            print(f"{skill:<18} {r['success']:>8.2f} {r['episodes']:>9}")
+            print(f"{skill:<18} {r['success']:>8.2f} {r['episodes']:>9} {r['seconds_per_episode']:>10.2f}  "
+                  f"{r['failures'] or '-'}")
         mean = sum(r["success"] for r in results.values()) / len(results)
-        print(f"{'mean':<18} {mean:>8.2f}")
+        print(f"{'mean':<18} {mean:>8.2f}   ({seconds} s in all)")
     return 0
 
 
@@ -266,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", choices=["cpu", "paper"], default="cpu")
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--batch-size", type=int, default=4)
-    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-augment", action="store_true")
     p.add_argument("--balance", choices=["keyframe", "uniform"], default="keyframe",

@@ -29,3 +29,46 @@ def test_episodes_are_reproducible_and_workers_do_not_change_results(simulator):
 def test_unknown_skill_is_named():
     with pytest.raises(KeyError, match="unknown skill 'fly'"):
         evaluate_skills(make_policy("cpu"), ["fly"], episodes=1)
+
+
+def test_same_keyframe_tolerates_noise_but_not_a_turn_or_a_gripper_change():
+    import math
+
+    from imanip.evaluation.rollout import same_keyframe
+
+    a = torch.tensor([0.1, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+    b = a.clone()
+    b[0] += 0.003
+    assert same_keyframe(a, b)
+    assert not same_keyframe(a, None)
+    turned = a.clone()
+    half = math.radians(10.0) / 2
+    turned[3:7] = torch.tensor([math.cos(half), 0.0, 0.0, math.sin(half)])
+    assert not same_keyframe(a, turned)
+    flipped = a.clone()
+    flipped[3:7] = -a[3:7]  # the same orientation
+    assert same_keyframe(a, flipped)
+    closed = a.clone()
+    closed[7] = 0.0
+    assert not same_keyframe(a, closed)
+    far = a.clone()
+    far[2] += 0.02
+    assert not same_keyframe(a, far)
+
+
+def test_a_policy_that_repeats_one_keyframe_is_stopped_as_stuck(simulator, monkeypatch):
+    from imanip.evaluation import rollout
+
+    def hover(module, obs):
+        # the hand's current position, pointing down, gripper open: reachable, changes nothing
+        tcp = obs["low_dim"][3:6]
+        return torch.cat([tcp, torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0, 0.0])])
+
+    monkeypatch.setattr(rollout, "policy_action", hover)
+    out = evaluate_skills(make_policy("cpu"), ["open_drawer"], episodes=1, max_keyframes=10, workers=1,
+                          executor_kwargs=dict(planner="screw"))
+    r = out["open_drawer"]
+    assert r["failures"] == {"stuck": 1}, r
+    # two moves executed, the third identical prediction ends the episode
+    assert r["keyframes_mean"] == rollout.STUCK_REPEATS - 1
+    assert r["seconds_per_episode"] > 0

@@ -97,7 +97,9 @@ class ContinualLearner:
                                  "start from a policy without prompts")
             self.log(f"starting from {self.config.base_policy} (trained on {ckpt.get('skills')})")
             return module
-        return make_policy(self.config.policy, bounds, self.config.seed, **self.config.policy_overrides)
+        # The base stage's data fixes the proprio standardisation for every later stage.
+        base = [self.datasets[s] for s in self.scenario.stages[0].new]
+        return make_policy(self.config.policy, bounds, self.config.seed, datasets=base, **self.config.policy_overrides)
 
     def _stage_config(self, stage) -> TrainConfig:
         c = self.config.train

@@ -118,5 +118,19 @@ class KeyframeDataset:
             raise ValueError(f"{path}: meta.json says {meta['samples']} samples, the buffer holds {data.shape[0]}")
         return cls(data, meta, rb)
 
+    def first_episodes(self, count: int) -> "KeyframeDataset":
+        """The samples of episodes ``0 .. count - 1`` only (in memory)."""
+        if count < 1:
+            raise ValueError(f"first_episodes: count must be >= 1, got {count}")
+        have = self.episodes()
+        if count > have:
+            raise ValueError(f"{self.skill}: asked for {count} episodes, the dataset holds {have}")
+        keep = torch.nonzero(self.data.get("episode").reshape(-1) < count).squeeze(-1)
+        data = self.data[keep]
+        data = data.to_tensordict() if hasattr(data, "to_tensordict") else data
+        data = data.exclude("index") if "index" in data.keys() else data
+        meta = dict(self.meta, episodes=count, samples=int(keep.numel()))
+        return KeyframeDataset(data, meta)
+
     def episodes(self) -> int:
         return int(self.meta.get("episodes", int(self.data["episode"].max()) + 1))

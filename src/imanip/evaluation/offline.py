@@ -13,14 +13,23 @@ from typing import Mapping
 import torch
 
 
+HEADS = ("trans", "rot", "grip", "collision", "all")
+
+
 @torch.no_grad()
-def action_match_rate(module, dataset, batch: int = 8) -> float:
+def action_match(module, dataset, batch: int = 8) -> dict:
+    """Per head, the fraction of the dataset's samples the greedy action gets right:
+    ``trans`` (within one voxel), ``rot`` (every axis within one bin), ``grip``,
+    ``collision``, ``all`` (all four), plus ``position_error_m`` (mean distance of the
+    decoded position to the keyframe's) and ``samples``."""
     from ..models.actions import decode_action
     from ..training.batches import to_policy_batch
 
     cfg = module.policy.config
+    was_training = module.training
     module.eval()
-    hits, n = 0, len(dataset)
+    hits = {h: 0 for h in HEADS}
+    err, n = 0.0, len(dataset)
     for lo in range(0, n, batch):
         rows = dataset.data[lo : lo + batch]
         td = to_policy_batch(rows, dataset.instructions_for(rows.get("episode")), cfg.scene_bounds, cfg.voxel_size)
@@ -30,14 +39,26 @@ def action_match_rate(module, dataset, batch: int = 8) -> float:
         bins = cfg.rotation_bins
         d_rot = (pred["rot_idx"] - target["rot_idx"]).abs()
         d_rot = torch.minimum(d_rot, bins - d_rot)
-        ok = (
-            ((pred["trans_idx"] - target["trans_idx"]).abs().max(dim=-1).values <= 1)
-            & (d_rot.max(dim=-1).values <= 1)
-            & (pred["gripper_open"].long() == target["grip"].reshape(-1))
-            & (pred["ignore_collision"].long() == target["collision"].reshape(-1))
+        ok = dict(
+            trans=(pred["trans_idx"] - target["trans_idx"]).abs().max(dim=-1).values <= 1,
+            rot=d_rot.max(dim=-1).values <= 1,
+            grip=pred["gripper_open"].long() == target["grip"].reshape(-1),
+            collision=pred["ignore_collision"].long() == target["collision"].reshape(-1),
         )
-        hits += int(ok.sum())
-    return hits / max(n, 1)
+        ok["all"] = ok["trans"] & ok["rot"] & ok["grip"] & ok["collision"]
+        for h in HEADS:
+            hits[h] += int(ok[h].sum())
+        err += float((pred["position"] - target["position"].float()).norm(dim=-1).sum())
+    module.train(was_training)
+    out = {h: hits[h] / max(n, 1) for h in HEADS}
+    out["position_error_m"] = err / max(n, 1)
+    out["samples"] = n
+    return out
+
+
+def action_match_rate(module, dataset, batch: int = 8) -> float:
+    """The fraction of samples whose greedy action matches on every head."""
+    return action_match(module, dataset, batch)["all"]
 
 
 def offline_evaluator(datasets: Mapping):

@@ -3,7 +3,12 @@
 Episodes use fixed seeds from :data:`EVAL_SEED_BASE` on (demonstrations are recorded
 from seed 0 up, so evaluation scenes are never training scenes) and cycle through the
 skill's variations, so ``episodes`` covers them evenly. An episode ends on success,
-after ``max_keyframes`` actions, or when a predicted keyframe is unreachable.
+after ``max_keyframes`` actions, when a predicted keyframe is unreachable, or when the
+policy is stuck: it predicts the same keyframe (position within 5 mm, orientation
+within 2.5 degrees, same gripper and collision flags) :data:`STUCK_REPEATS` times in a
+row. The policy is deterministic, so once the robot sits at a keyframe that the policy
+predicts again the scene no longer changes and every further step would be the same
+(one repeat is allowed for the scene to settle).
 """
 
 from __future__ import annotations
@@ -16,6 +21,20 @@ import torch
 from tensordict import TensorDict
 
 EVAL_SEED_BASE = 100_000
+#: identical consecutive keyframe predictions that end an episode as "stuck"
+STUCK_REPEATS = 3
+
+
+def same_keyframe(a: torch.Tensor, b: torch.Tensor, pos_tol: float = 0.005, rot_tol_deg: float = 2.5) -> bool:
+    """Two (9,) keyframe actions that send the robot to the same place the same way."""
+    import math
+
+    if a is None or b is None:
+        return False
+    close = float((a[:3] - b[:3]).norm()) <= pos_tol
+    dot = float((a[3:7] * b[3:7]).sum().abs().clamp(max=1.0))
+    turned = 2.0 * math.degrees(math.acos(dot))
+    return close and turned <= rot_tol_deg and bool(torch.equal(a[7:].round(), b[7:].round()))
 
 
 @torch.no_grad()
@@ -36,7 +55,7 @@ def policy_action(module, obs: TensorDict) -> torch.Tensor:
 
 def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: int, video_dir=None, progress=None,
                   executor_kwargs=None):
-    """Episodes ``indices`` of one skill: [(index, success, keyframes, failure reason)]."""
+    """Episodes ``indices`` of one skill: [(index, success, keyframes, failure reason, seconds)]."""
     import imanip_envs
 
     from ..envs.maniskill_env import ManiSkillEnv
@@ -50,14 +69,26 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
         for i in indices:
             td = env.reset(TensorDict({"seed": torch.tensor(seed_base + i), "variation": torch.tensor(i % count)}, []))
             frames = [td["rgb"]]
-            n = 0
+            n, repeats, previous, stuck = 0, 0, None, False
+            t0 = time.perf_counter()
             while not td["done"].item():
-                td = env.step(td.set("action", policy_action(module, td)))["next"]
+                action = policy_action(module, td)
+                repeats = repeats + 1 if same_keyframe(action, previous) else 1
+                previous = action
+                if repeats >= STUCK_REPEATS:
+                    stuck = True
+                    break
+                td = env.step(td.set("action", action))["next"]
                 frames.append(td["rgb"])
                 n += 1
             ok = bool(td["success"].item())
-            reason = "" if ok else ("unreachable" if not td["reached"].item() else "not solved")
-            out.append((i, ok, n, reason))
+            if ok:
+                reason = ""
+            elif stuck:
+                reason = "stuck"
+            else:
+                reason = "unreachable" if not td["reached"].item() else "not solved"
+            out.append((i, ok, n, reason, round(time.perf_counter() - t0, 3)))
             if video_dir:
                 _save_video(frames, Path(video_dir) / f"{skill}_ep{i:03d}_{'ok' if ok else 'fail'}.mp4")
             if progress is not None:
@@ -143,13 +174,14 @@ def evaluate_skills(
     for skill, rows in per_skill.items():
         rows.sort()
         failures: dict = {}
-        for _, ok, _, reason in rows:
+        for _, ok, _, reason, _ in rows:
             if not ok:
                 failures[reason] = failures.get(reason, 0) + 1
         successes = sum(r[1] for r in rows)
         results[skill] = dict(
             success=successes / episodes, successes=successes, episodes=episodes,
             keyframes_mean=sum(r[2] for r in rows) / len(rows), failures=failures,
+            seconds_per_episode=round(sum(r[4] for r in rows) / len(rows), 3),
             per_episode=[bool(r[1]) for r in rows],
         )
     results["_seconds"] = round(time.perf_counter() - t0, 2)

@@ -12,6 +12,15 @@ heads); they differ only in sizes and in the language encoder.
   patches (512 tokens), 128 x 128 latents, depth 6, 4 x 32 latent heads, the offline
   token-embedding language encoder, bf16 autocast.
 
+Four choices differ from PerAct in both sizes, each for a reason measured on the ``cpu``
+size (docs/results.md, ``benchmarks/learning.py``; the ``paper`` size could not be trained
+here, so it takes them on that evidence): GroupNorm in the 3D convolutions
+(``conv_norm``), the standardised proprioception fed to the heads' MLP
+(``proprio_to_heads``), a LayerNorm on that MLP's output (``head_norm``) and the features
+at the target voxel read by that MLP (``local_features``). Without the first three the
+``cpu`` size could not fit even one demo; ``conv_norm=None, proprio_to_heads=False,
+head_norm=False, local_features=False`` is PerAct's own architecture.
+
 Use ``dataclasses.replace(cfg, ...)`` for variants (the scene bounds, above all).
 """
 
@@ -38,6 +47,9 @@ class PolicyConfig:
     # voxel encoder (UNet): widths per level, and its output width at full resolution
     unet_channels: Tuple[int, ...] = (16, 32)
     voxel_feat_dim: int = 16
+    # normalisation after each 3x3x3 convolution (UNet and decoder fusion): "group" or
+    # None (PerAct's). GroupNorm learned translation ~4x faster here (docs/results.md).
+    conv_norm: Optional[str] = "group"
     # input tokens
     token_dim: int = 64
     proprio_dim: int = 4
@@ -68,6 +80,15 @@ class PolicyConfig:
     decoder_dim: int = 16
     head_hidden: int = 128
     rotation_resolution: float = 5.0
+    # The standardised proprioception also feeds the rotation/gripper/collision MLP
+    # directly (not only through the Perceiver), and a LayerNorm closes that MLP: without
+    # both, those heads stayed at their label priors (docs/results.md).
+    proprio_to_heads: bool = True
+    head_norm: bool = True
+    # The heads' MLP also reads the features at the target voxel (the demonstrated one in
+    # training, the heatmap's argmax otherwise) and its patch token: on the five base
+    # skills, all-heads match 0.37 instead of 0.30 on held-out demos at 1500 steps.
+    local_features: bool = True
     # A sub-voxel offset per voxel (3 channels beside the translation logits), read at the
     # argmax voxel: the position is no longer snapped to a voxel centre (up to half a
     # voxel per axis, 1 cm at 32^3). Not in PerAct; the paper size keeps it off.
@@ -147,6 +168,8 @@ class PolicyConfig:
             fail(f"voxel_size ({self.voxel_size}) must be a positive multiple of patch_size ({self.patch_size})")
         if self.language not in LANGUAGE_ENCODERS:
             fail(f"language must be one of {LANGUAGE_ENCODERS}, got {self.language!r}")
+        if self.conv_norm not in (None, "group"):
+            fail(f"conv_norm must be None or 'group', got {self.conv_norm!r}")
         if self.autocast not in AUTOCAST_DTYPES:
             fail(f"autocast must be one of {AUTOCAST_DTYPES}, got {self.autocast!r}")
         if self.extension_dim % self.latent_heads:

@@ -8,13 +8,26 @@
 * rotation (3 x bins), gripper open (2), ignore-collision (2): from a global summary
   of those fused features - a global max pool and a 3D spatial softmax (the expected
   position of each channel's activation) - plus a max pool over the output tokens,
-  through an MLP. The MLP's last hidden layer is also returned as ``features`` (a
-  per-sample embedding, e.g. for exemplar selection).
+  and (``proprio_dim > 0``) the standardised proprioception itself, through an MLP
+  (with ``feature_norm``, a LayerNorm on its output). The MLP's output is also
+  returned as ``features`` (a per-sample embedding, e.g. for exemplar selection).
+
+With ``local_features`` the MLP also reads what the network sees *at the target*: the
+fused features of the target voxel and the output token of its patch. The target is
+the demonstrated keyframe's voxel while training (teacher forcing) and the argmax of
+the translation heatmap otherwise, so the rotation is read next to the object it
+depends on (as RVT and Act3D do) instead of from a global pool.
+
+Why the proprioception goes straight into the MLP: whether the gripper should open or
+the next rotation comes is mostly a question of where the episode is, and the pooled
+scene summary varies by only a few percent across an episode's keyframes. Reaching
+the heads only through the Perceiver, the gripper head stayed at its label prior for
+hundreds of steps even on one demo (docs/results.md).
 """
 
 from __future__ import annotations
 
-from typing import Dict
+from typing import Dict, Optional
 
 import torch
 from torch import Tensor, nn
@@ -53,6 +66,10 @@ class ActionDecoder(nn.Module):
         hidden: int,
         rotation_bins: int = 72,
         offset_head: bool = False,
+        proprio_dim: int = 0,
+        feature_norm: bool = False,
+        conv_norm: Optional[str] = None,
+        local_features: bool = False,
     ):
         super().__init__()
         self.voxel_size = voxel_size
@@ -62,28 +79,57 @@ class ActionDecoder(nn.Module):
             nn.ConvTranspose3d(token_dim, up_dim, kernel_size=patch_size, stride=patch_size),
             nn.LeakyReLU(_SLOPE, inplace=True),
         )
-        self.fuse = conv3d_block(up_dim + skip_dim, dim)
+        self.fuse = conv3d_block(up_dim + skip_dim, dim, norm=conv_norm)
+        self.proprio_dim = int(proprio_dim)
+        self.patch_size = patch_size
+        self.local_features = bool(local_features)
         self.trans_head = nn.Conv3d(dim, 1, kernel_size=1)
         self.offset_head = nn.Conv3d(dim, 3, kernel_size=1) if offset_head else None
         self.spatial_softmax = SpatialSoftmax3d()
-        self.mlp = nn.Sequential(
-            nn.Linear(dim * 4 + token_dim, hidden),
+        layers = [
+            nn.Linear(dim * 4 + token_dim + self.proprio_dim + (dim + token_dim if local_features else 0), hidden),
             nn.LeakyReLU(_SLOPE, inplace=True),
             nn.Linear(hidden, hidden),
             nn.LeakyReLU(_SLOPE, inplace=True),
-        )
+        ]
+        if feature_norm:
+            layers.append(nn.LayerNorm(hidden))
+        self.mlp = nn.Sequential(*layers)
         self.rot_head = nn.Linear(hidden, 3 * rotation_bins)
         self.grip_head = nn.Linear(hidden, 2)
         self.collision_head = nn.Linear(hidden, 2)
 
-    def forward(self, tokens: Tensor, skip: Tensor) -> Dict[str, Tensor]:
-        """tokens (B, (V/p)^3, token_dim), skip (B, skip_dim, V, V, V)."""
+    def _local(self, x: Tensor, tokens: Tensor, trans: Tensor, index: Optional[Tensor]) -> Tensor:
+        """The fused voxel feature and the patch token at ``index`` (B, 3), or at the argmax."""
+        b, v = trans.shape[0], self.voxel_size
+        if index is None:
+            flat = trans.detach().reshape(b, -1).argmax(dim=-1)
+            index = torch.stack([flat // (v * v), (flat // v) % v, flat % v], dim=-1)
+        elif index.shape != (b, 3):
+            raise ValueError(f"ActionDecoder: target index must be ({b}, 3), got {tuple(index.shape)}")
+        index = index.long().clamp(0, v - 1)
+        rows = torch.arange(b, device=x.device)
+        voxel = x[rows, :, index[:, 0], index[:, 1], index[:, 2]]
+        g, p = self.grid_patches, self.patch_size
+        patch = (index[:, 0] // p) * g * g + (index[:, 1] // p) * g + index[:, 2] // p
+        return torch.cat([voxel.float(), tokens[rows, patch].float()], dim=-1)
+
+    def forward(self, tokens: Tensor, skip: Tensor, proprio: Optional[Tensor] = None,
+                target_index: Optional[Tensor] = None) -> Dict[str, Tensor]:
+        """tokens (B, (V/p)^3, token_dim), skip (B, skip_dim, V, V, V), proprio (B, proprio_dim),
+        target_index (B, 3): the voxel whose local features the heads read (default: the argmax)."""
         x = self.up(tokens_to_grid(tokens, self.grid_patches))
         x = self.fuse(torch.cat([x, skip.to(x.dtype)], dim=1))
         trans = self.trans_head(x).squeeze(1)
-        pooled = torch.cat(
-            [x.amax(dim=(2, 3, 4)).float(), self.spatial_softmax(x), tokens.amax(dim=1).float()], dim=-1
-        )
+        summary = [x.amax(dim=(2, 3, 4)).float(), self.spatial_softmax(x), tokens.amax(dim=1).float()]
+        if self.proprio_dim:
+            if proprio is None or proprio.shape != (tokens.shape[0], self.proprio_dim):
+                got = None if proprio is None else tuple(proprio.shape)
+                raise ValueError(f"ActionDecoder: proprio must be ({tokens.shape[0]}, {self.proprio_dim}), got {got}")
+            summary.append(proprio.float())
+        if self.local_features:
+            summary.append(self._local(x, tokens, trans, target_index))
+        pooled = torch.cat(summary, dim=-1)
         features = self.mlp(pooled)
         b = tokens.shape[0]
         out = {} if self.offset_head is None else {"offset": self.offset_head(x)}

@@ -42,7 +42,7 @@ from .language import (
 )
 from .patching import PatchEmbed3d
 from .perceiver import ExtendablePerceiverIO
-from .proprio_encoder import ProprioEncoder
+from .proprio_encoder import ProprioEncoder, ProprioStandardizer
 from .voxel_encoder import VoxelUNet3D
 from .voxelizer import NUM_VOXEL_CHANNELS, Voxelizer
 
@@ -94,8 +94,9 @@ class VoxelPolicy(nn.Module):
         cfg = config.validate()
         self.config = cfg
         self.voxelizer = Voxelizer(cfg.scene_bounds, cfg.voxel_size)
-        self.voxel_encoder = VoxelUNet3D(NUM_VOXEL_CHANNELS, cfg.unet_channels, cfg.voxel_feat_dim)
+        self.voxel_encoder = VoxelUNet3D(NUM_VOXEL_CHANNELS, cfg.unet_channels, cfg.voxel_feat_dim, norm=cfg.conv_norm)
         self.language_encoder = language_encoder if language_encoder is not None else build_language_encoder(cfg)
+        self.proprio_norm = ProprioStandardizer(cfg.proprio_dim)
         self.proprio_encoder = ProprioEncoder(cfg.proprio_dim, cfg.token_dim, cfg.proprio_hidden)
         self.patchify = PatchEmbed3d(cfg.voxel_feat_dim, cfg.token_dim, cfg.patch_size)
         self.perceiver = ExtendablePerceiverIO(
@@ -125,6 +126,10 @@ class VoxelPolicy(nn.Module):
             hidden=cfg.head_hidden,
             rotation_bins=cfg.rotation_bins,
             offset_head=cfg.offset_head,
+            proprio_dim=cfg.proprio_dim if cfg.proprio_to_heads else 0,
+            feature_norm=cfg.head_norm,
+            conv_norm=cfg.conv_norm,
+            local_features=cfg.local_features,
         )
         if cfg.channels_last:
             for conv_stack in (self.voxel_encoder, self.patchify, self.decoder):
@@ -162,6 +167,11 @@ class VoxelPolicy(nn.Module):
                 self.extend(event["d_new"])
             else:
                 raise ValueError(f"replay_growth: unknown event {event!r}")
+
+    def fit_proprio_stats(self, low_dim: Tensor) -> None:
+        """Standardise ``low_dim`` with the statistics of these (N, proprio_dim) samples
+        from now on (call once, before the first stage; the stats are saved as buffers)."""
+        self.proprio_norm.fit(low_dim)
 
     # -- parameter groups -----------------------------------------------------------------
     def _latest(self, op: str):
@@ -226,7 +236,8 @@ class VoxelPolicy(nn.Module):
             return contextlib.nullcontext()
         return torch.autocast(device_type=device.type, dtype=dtype)
 
-    def forward_grid(self, grid: Tensor, low_dim: Tensor, instructions) -> Dict[str, Tensor]:
+    def forward_grid(self, grid: Tensor, low_dim: Tensor, instructions,
+                     target_index: Optional[Tensor] = None) -> Dict[str, Tensor]:
         """A voxel grid (B, 10, V, V, V) -> outputs (see :meth:`forward`)."""
         v = self.config.voxel_size
         if grid.dim() != 5 or grid.shape[1:] != (NUM_VOXEL_CHANNELS, v, v, v):
@@ -238,12 +249,14 @@ class VoxelPolicy(nn.Module):
         lang, lang_pad = self.language_encoder(texts)
         if self.config.channels_last:
             grid = grid.contiguous(memory_format=torch.channels_last_3d)
+        low_dim = self.proprio_norm(low_dim)
         with self._autocast(grid.device):
             feats = self.voxel_encoder(grid)
             tokens = self.patchify(feats)
             proprio = self.proprio_encoder(low_dim)
             out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio)
-            out = self.decoder(out_tokens, feats)
+            out = self.decoder(out_tokens, feats, low_dim if self.config.proprio_to_heads else None,
+                               target_index if self.config.local_features else None)
         return {k: out[k].float() for k in OUTPUT_KEYS + ("offset",) if k in out}
 
     def forward(
@@ -253,6 +266,7 @@ class VoxelPolicy(nn.Module):
         low_dim: Tensor,
         instructions,
         point_mask: Optional[Tensor] = None,
+        target_index: Optional[Tensor] = None,
     ) -> Dict[str, Tensor]:
         """Predict one keyframe per sample.
 
@@ -264,6 +278,8 @@ class VoxelPolicy(nn.Module):
             instructions: B strings (one string is used for the whole batch).
             point_mask: optional (B, N) or (B, H, W) bool, True for valid points
                 (e.g. pixels with depth).
+            target_index: optional (B, 3) voxel indices whose local features the heads
+                read (``config.local_features``; teacher forcing), else the argmax voxel.
 
         Returns:
             ``trans`` (B, V, V, V), ``rot`` (B, 3, bins), ``grip`` (B, 2),
@@ -271,7 +287,7 @@ class VoxelPolicy(nn.Module):
         """
         points, colors, point_mask = flatten_cloud(points, colors, point_mask)
         grid = self.voxelizer(points, colors, point_mask)
-        return self.forward_grid(grid, low_dim, instructions)
+        return self.forward_grid(grid, low_dim, instructions, target_index)
 
 
 def flatten_cloud(points: Tensor, colors: Tensor, mask: Optional[Tensor] = None, names=("points", "colors", "point_mask")):
@@ -396,7 +412,13 @@ class VoxelPolicyModule(TensorDictModuleBase):
             texts = _instructions_list(instructions, b, key=repr(self.instruction_key))
         except ValueError as err:
             raise ValueError(f"VoxelPolicyModule: {err}") from None
-        out = (self._runner or self.policy)(points, colors, low_dim, texts, mask)
+        # Teacher forcing for the local-feature heads: in training they read the features at
+        # the demonstrated voxel; in evaluation always at the predicted one.
+        target = None
+        if self.training and self.policy.config.local_features and ("action", "trans_idx") in td.keys(True):
+            target = td.get(("action", "trans_idx"))
+            target = target.unsqueeze(0) if unbatched else target
+        out = (self._runner or self.policy)(points, colors, low_dim, texts, mask, target)
         for name, key in self.q_keys.items():
             td.set(key, out[name][0] if unbatched else out[name])
         td.set(self.features_key, out["features"][0] if unbatched else out["features"])

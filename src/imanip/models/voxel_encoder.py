@@ -2,31 +2,42 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 import torch
 from torch import Tensor, nn
 
-# PerAct's convolutions use leaky ReLU and no normalisation; without normalisation
-# layers a frozen encoder has no running statistics that could still drift.
+# PerAct's convolutions use leaky ReLU and no normalisation. Without it the stacks here
+# learned translation about four times slower (benchmarks/learning.py, docs/results.md),
+# so GroupNorm is the default: it keeps no running statistics, so a frozen encoder
+# still computes exactly what it computed when it was frozen (BatchNorm would drift).
 _SLOPE = 0.02
+CONV_NORMS = (None, "group")
 
 
-def conv3d_block(cin: int, cout: int, kernel: int = 3, stride: int = 1) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Conv3d(cin, cout, kernel, stride=stride, padding=kernel // 2),
-        nn.LeakyReLU(_SLOPE, inplace=True),
-    )
+def group_count(channels: int) -> int:
+    """Groups of (at least) two channels, at most eight groups."""
+    return max(1, min(8, channels // 2))
+
+
+def conv3d_block(cin: int, cout: int, kernel: int = 3, stride: int = 1, norm: Optional[str] = None) -> nn.Sequential:
+    if norm not in CONV_NORMS:
+        raise ValueError(f"conv3d_block: norm must be one of {CONV_NORMS}, got {norm!r}")
+    layers = [nn.Conv3d(cin, cout, kernel, stride=stride, padding=kernel // 2)]
+    if norm == "group":
+        layers.append(nn.GroupNorm(group_count(cout), cout))
+    layers.append(nn.LeakyReLU(_SLOPE, inplace=True))
+    return nn.Sequential(*layers)
 
 
 class _Up(nn.Module):
     """Double the resolution, then fuse with the skip features of that level."""
 
-    def __init__(self, cin: int, cskip: int, cout: int):
+    def __init__(self, cin: int, cskip: int, cout: int, norm: Optional[str] = None):
         super().__init__()
         self.up = nn.ConvTranspose3d(cin, cskip, kernel_size=3, stride=2, padding=1)
         self.act = nn.LeakyReLU(_SLOPE, inplace=True)
-        self.fuse = conv3d_block(2 * cskip, cout)
+        self.fuse = conv3d_block(2 * cskip, cout, norm=norm)
 
     def forward(self, x: Tensor, skip: Tensor) -> Tensor:
         # output_size resolves odd sizes (e.g. 25 -> 13 -> 25) exactly.
@@ -39,22 +50,25 @@ class VoxelUNet3D(nn.Module):
 
     ``channels`` gives the width of each level, the first at full resolution and each
     further one at half the previous resolution; any V works (odd sizes included).
+    ``norm="group"`` puts a GroupNorm after every 3x3x3 convolution.
     """
 
-    def __init__(self, in_channels: int = 10, channels: Sequence[int] = (16, 32, 64), out_channels: int = 64):
+    def __init__(self, in_channels: int = 10, channels: Sequence[int] = (16, 32, 64), out_channels: int = 64,
+                 norm: Optional[str] = None):
         super().__init__()
         channels = [int(c) for c in channels]
         if not channels:
             raise ValueError("VoxelUNet3D: channels must name at least one level")
         self.in_channels = in_channels
         self.out_channels = out_channels
-        self.stem = conv3d_block(in_channels, channels[0])
+        self.stem = conv3d_block(in_channels, channels[0], norm=norm)
         self.down = nn.ModuleList(
-            nn.Sequential(conv3d_block(channels[i - 1], channels[i], stride=2), conv3d_block(channels[i], channels[i]))
+            nn.Sequential(conv3d_block(channels[i - 1], channels[i], stride=2, norm=norm),
+                          conv3d_block(channels[i], channels[i], norm=norm))
             for i in range(1, len(channels))
         )
         self.up = nn.ModuleList(
-            _Up(channels[i], channels[i - 1], channels[i - 1]) for i in range(len(channels) - 1, 0, -1)
+            _Up(channels[i], channels[i - 1], channels[i - 1], norm=norm) for i in range(len(channels) - 1, 0, -1)
         )
         self.head = nn.Sequential(nn.Conv3d(channels[0], out_channels, 1), nn.LeakyReLU(_SLOPE, inplace=True))
 

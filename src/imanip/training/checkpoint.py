@@ -46,7 +46,7 @@ def save_policy(policy, path, **extra) -> Path:
 
 #: Config fields added after checkpoints were first written, with the value that rebuilds
 #: the model such a checkpoint holds (its field is absent, so its default must not apply).
-ADDED_CONFIG_FIELDS = {"offset_head": False}
+ADDED_CONFIG_FIELDS = {"offset_head": False, "conv_norm": None, "proprio_to_heads": False, "head_norm": False, "local_features": False}
 
 
 def build_policy(state: dict):
@@ -59,7 +59,11 @@ def build_policy(state: dict):
             cfg[key] = tuple(cfg[key])
     policy = VoxelPolicy(PolicyConfig(**cfg))
     policy.replay_growth(state["growth_log"])
-    policy.load_state_dict(state["state_dict"])
+    weights = dict(state["state_dict"])
+    # Checkpoints from before proprio standardisation fed low_dim raw: identity stats.
+    for name, buf in policy.proprio_norm.named_buffers(prefix="proprio_norm"):
+        weights.setdefault(name, buf.clone())
+    policy.load_state_dict(weights)
     return VoxelPolicyModule(policy)
 
 

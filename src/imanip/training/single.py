@@ -13,7 +13,18 @@ from .checkpoint import save_policy
 from .trainer import StageTrainer, TrainConfig
 
 
-def make_policy(config: str = "cpu", bounds=None, seed: int = 0, **overrides):
+def proprio_sample(datasets) -> torch.Tensor:
+    """Every ``("obs", "low_dim")`` of these datasets, (N, proprio_dim), for the policy's
+    proprio standardisation."""
+    rows = [torch.as_tensor(d.data.get(("obs", "low_dim"))[:]).float() for d in datasets]
+    rows = [r for r in rows if r.numel()]
+    if not rows:
+        raise ValueError("proprio_sample: the datasets hold no samples")
+    return torch.cat(rows)
+
+
+def make_policy(config: str = "cpu", bounds=None, seed: int = 0, datasets=None, **overrides):
+    """A fresh policy module; with ``datasets``, its proprio standardisation is fitted to them."""
     from ..envs.maniskill_env import LOW_DIM
     from ..models.config import PolicyConfig
     from ..models.policy import VoxelPolicy, VoxelPolicyModule
@@ -25,10 +36,13 @@ def make_policy(config: str = "cpu", bounds=None, seed: int = 0, **overrides):
     if bounds is not None:
         overrides["scene_bounds"] = tuple(bounds)
     torch.manual_seed(seed)
-    return VoxelPolicyModule(VoxelPolicy(factory(**overrides)))
+    policy = VoxelPolicy(factory(**overrides))
+    if datasets:
+        policy.fit_proprio_stats(proprio_sample(datasets))
+    return VoxelPolicyModule(policy)
 
 
-def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=3e-4, seed=0, resume=False, augment=True,
+def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, seed=0, resume=False, augment=True,
                  balance="keyframe", warmup_steps=100, grad_clip=1.0) -> dict:
     from torchrl.record.loggers.csv import CSVLogger
 
@@ -44,7 +58,7 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=3e-4, see
             raise ValueError(f"datasets disagree on scene bounds: {d.meta['bounds']} vs {bounds}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    module = make_policy(config, bounds, seed)
+    module = make_policy(config, bounds, seed, datasets=datasets)
     skills = list(dict.fromkeys(d.skill for d in datasets))
     cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, seed=seed, augment=augment, warmup_steps=warmup_steps,
                       grad_clip=grad_clip or None)

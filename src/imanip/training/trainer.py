@@ -46,7 +46,11 @@ class TrainConfig:
     grad_clip: Optional[float] = 1.0
     augment: bool = True
     translation_fraction: float = 0.125
-    max_yaw_deg: float = 45.0
+    #: PerAct rotates the scene by up to 45 degrees. Here that kept the rotation head at
+    #: chance on the five base skills (one bin 16% after 4000 steps, against 70% after 1500
+    #: without it; docs/results.md): the skills' yaws vary little, and a rotated scene asks
+    #: the network to read the rotation off the whole cloud. Translation only by default.
+    max_yaw_deg: float = 0.0
     #: where ManiSkillEnv's low_dim keeps the end-effector xyz (moved with the scene); None: nowhere
     low_dim_position: Optional[tuple] = (3, 6)
     log_every: int = 25

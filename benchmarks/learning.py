@@ -1,0 +1,273 @@
+"""Does the policy learn? Train on recorded demos and print the learning curve as JSON.
+
+    python benchmarks/learning.py --skills turn_tap --demos 1 --steps 400 --no-augment
+    python benchmarks/learning.py --skills turn_tap,open_drawer --steps 2000 \\
+        --eval-at 500,1000,1500 --heldout-demos 5 --episodes 10
+
+It trains the policy with the project's own trainer (``StageTrainer``, keyframe-balanced
+``DatasetSampler``, ``KeyframeActionLoss``, SE(3) augmentation unless ``--no-augment``)
+and prints, one JSON object per line:
+
+* ``{"curve": ...}`` every ``--log-every`` steps: wall seconds of training, the mean loss
+  per head and the gradient norm over the window;
+* ``{"eval": ...}`` at each ``--eval-at`` step and at the end: the offline match per head
+  (translation within one voxel, rotation within one bin, gripper, collision, all) on
+  the training samples and, with ``--heldout-demos N``, on N demos per skill recorded from
+  seeds the training demos never used (``--heldout-seed``);
+* last, the summary: ``{"train": {...}, "heldout": {...}, "closed_loop": {skill: rate},
+  "curve": [...], "evals": [...], ...}``; ``closed_loop`` with ``--episodes N`` (N
+  closed-loop episodes per skill on the evaluation seeds, disjoint from both).
+
+Demos are recorded once into ``--data-dir`` (the experiments' cache layout) unless
+``--data`` names dataset folders. ``--set key=value`` overrides a ``PolicyConfig`` field
+(``--set conv_norm=none --set proprio_to_heads=false --set head_norm=false --set
+local_features=false`` is PerAct's own architecture; ``--max-yaw-deg 45`` its yaw
+augmentation). With ``--checkpoint PATH`` the run is resumable (``--resume``), and
+``--stop-at N`` ends a call at step N on the full run's schedule (A/B tests that continue
+the better arm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+HEADS = ("loss_trans", "loss_rot", "loss_grip", "loss_collision", "loss_offset")
+
+
+def parse_value(text: str):
+    low = text.lower()
+    if low in ("none", "null"):
+        return None
+    if low in ("true", "false"):
+        return low == "true"
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
+def policy_overrides(pairs) -> dict:
+    from imanip.models.config import PolicyConfig
+
+    fields = {f.name for f in dataclasses.fields(PolicyConfig)}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise SystemExit(f"learning.py: --set expects key=value, got {pair!r}")
+        if key not in fields:
+            raise SystemExit(f"learning.py: --set {key}: not a PolicyConfig field; known: {', '.join(sorted(fields))}")
+        out[key] = parse_value(value)
+    return out
+
+
+def load_sets(args):
+    from imanip.data.dataset import KeyframeDataset
+    from imanip.experiment import prepare_datasets
+
+    if args.data:
+        train = [KeyframeDataset.load(d) for d in args.data]
+    else:
+        skills = [s.strip() for s in args.skills.split(",") if s.strip()]
+        if not skills:
+            raise SystemExit("learning.py: give --skills or --data")
+        recorded = prepare_datasets(skills, args.record_demos, args.data_dir, seed=0)
+        train = [recorded[s] for s in skills]
+    if args.demos:
+        train = [d.first_episodes(args.demos) for d in train]
+    held = []
+    if args.heldout_demos:
+        skills = [d.skill for d in train]
+        recorded = prepare_datasets(skills, args.heldout_demos, args.data_dir, seed=args.heldout_seed)
+        held = [recorded[s] for s in skills]
+    return train, held
+
+
+def subsample(ds, limit: int, seed: int):
+    """At most ``limit`` samples, a fixed random choice (offline evaluation cost)."""
+    import torch
+
+    from imanip.data.dataset import KeyframeDataset
+
+    if not limit or len(ds) <= limit:
+        return ds
+    keep = torch.randperm(len(ds), generator=torch.Generator().manual_seed(seed))[:limit].sort().values
+    data = ds.data[keep]
+    data = data.to_tensordict() if hasattr(data, "to_tensordict") else data
+    return KeyframeDataset(data, dict(ds.meta, samples=int(limit)))
+
+
+def match_over(module, sets) -> dict:
+    from imanip.evaluation.offline import HEADS as MATCH_HEADS
+    from imanip.evaluation.offline import action_match
+
+    per = {d.skill: action_match(module, d, batch=16) for d in sets}
+    n = sum(r["samples"] for r in per.values())
+    out = {h: round(sum(r[h] * r["samples"] for r in per.values()) / max(n, 1), 4) for h in MATCH_HEADS}
+    out["position_error_m"] = round(sum(r["position_error_m"] * r["samples"] for r in per.values()) / max(n, 1), 4)
+    out["samples"] = n
+    out["per_skill_all"] = {s: round(r["all"], 4) for s, r in per.items()}
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--skills", default="", help="comma-separated skills (recorded into --data-dir once)")
+    p.add_argument("--data", nargs="*", default=[], help="dataset folders instead of --skills")
+    p.add_argument("--data-dir", default="runs/data")
+    p.add_argument("--record-demos", type=int, default=20, help="demos recorded per skill (the cache's size)")
+    p.add_argument("--demos", type=int, default=0, help="train on the first N demos of each skill (0: all)")
+    p.add_argument("--heldout-demos", type=int, default=0)
+    p.add_argument("--heldout-seed", type=int, default=5000)
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--eval-at", default="", help="comma-separated steps for offline evaluations")
+    p.add_argument("--eval-samples", type=int, default=300, help="at most this many samples per skill and set")
+    p.add_argument("--log-every", type=int, default=50)
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--warmup", type=int, default=100)
+    p.add_argument("--schedule", default="cosine", choices=("cosine", "constant"))
+    p.add_argument("--optimizer", default="adam", choices=("adam", "adamw", "sgd"))
+    p.add_argument("--weight-decay", type=float, default=1e-6)
+    p.add_argument("--grad-clip", type=float, default=1.0)
+    p.add_argument("--no-augment", action="store_true")
+    p.add_argument("--max-yaw-deg", type=float, default=0.0, help="SE(3) augmentation yaw range in degrees (PerAct: 45)")
+    p.add_argument("--translation-fraction", type=float, default=0.125, help="SE(3) augmentation's shift, of the bounds")
+    p.add_argument("--balance", default="keyframe", choices=("keyframe", "uniform"))
+    p.add_argument("--config", default="cpu", choices=("cpu", "paper"))
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
+    p.add_argument("--episodes", type=int, default=0, help="closed-loop episodes per skill at the end")
+    p.add_argument("--max-keyframes", type=int, default=25)
+    p.add_argument("--checkpoint", default="", help="resumable trainer state (written every --checkpoint-every)")
+    p.add_argument("--checkpoint-every", type=int, default=500)
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--stop-at", type=int, default=0,
+                   help="end this call after that step (checkpointed; --resume continues the same schedule)")
+    p.add_argument("--save", default="", help="write the trained policy here (as imanip train's policy.pt)")
+    p.add_argument("--out", default="", help="also write the summary JSON to this file")
+    args = p.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    from imanip.objectives.action_loss import KeyframeActionLoss
+    from imanip.training.batches import DatasetSampler
+    from imanip.training.checkpoint import save_policy
+    from imanip.training.single import make_policy
+    from imanip.training.trainer import StageTrainer, TrainConfig
+
+    overrides = policy_overrides(args.overrides)
+    train_sets, held_sets = load_sets(args)
+    bounds = train_sets[0].meta["bounds"]
+    module = make_policy(args.config, bounds, args.seed, datasets=train_sets, **overrides)
+    cfg = TrainConfig(
+        steps=args.steps, batch_size=args.batch_size, lr=args.lr, weight_decay=args.weight_decay,
+        optimizer=args.optimizer, warmup_steps=args.warmup, schedule=args.schedule, grad_clip=args.grad_clip or None,
+        augment=not args.no_augment, max_yaw_deg=args.max_yaw_deg, translation_fraction=args.translation_fraction,
+        seed=args.seed, progress=False, checkpoint_every=0,
+    )
+    curve, evals = [], []
+    trainer = StageTrainer(
+        module, [KeyframeActionLoss(module)], DatasetSampler(train_sets, seed=args.seed, balance=args.balance), cfg,
+        checkpoint=args.checkpoint or None, extra_state=lambda: dict(curve=curve, evals=evals),
+    )
+    train_s = 0.0
+    if args.checkpoint and Path(args.checkpoint).is_file():
+        if not args.resume:
+            raise SystemExit(f"learning.py: {args.checkpoint} exists: pass --resume to continue it")
+        state = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+        trainer.load_state_dict(state)
+        curve[:] = state.get("extra", {}).get("curve", [])
+        evals[:] = state.get("extra", {}).get("evals", [])
+        train_s = curve[-1]["train_s"] if curve else 0.0
+        print(json.dumps({"resumed_at": trainer.step}), flush=True)
+
+    eval_train = [subsample(d, args.eval_samples, args.seed) for d in train_sets]
+    eval_held = [subsample(d, args.eval_samples, args.seed) for d in held_sets]
+    eval_at = sorted({int(s) for s in args.eval_at.split(",") if s.strip()} | {args.steps})
+    done_evals = {e["step"] for e in evals}
+    print(json.dumps(dict(
+        skills=[d.skill for d in train_sets], train_samples=sum(len(d) for d in train_sets),
+        heldout_samples=sum(len(d) for d in held_sets), params=sum(p.numel() for p in module.parameters()),
+        threads=torch.get_num_threads(), config=dataclasses.asdict(module.policy.config),
+    )), flush=True)
+
+    def evaluate(step):
+        row = dict(step=step, train_s=round(train_s, 1), train=match_over(module, eval_train))
+        if eval_held:
+            row["heldout"] = match_over(module, eval_held)
+        evals.append(row)
+        print(json.dumps({"eval": row}), flush=True)
+
+    window: list = []
+    module.train()
+    while trainer.step < cfg.steps:
+        if args.stop_at and trainer.step >= args.stop_at:
+            if args.checkpoint:
+                trainer.save()
+            print(json.dumps({"stopped_at": trainer.step, "evals": evals}), flush=True)
+            return 0
+        t0 = time.perf_counter()
+        scalars = trainer.train_step()
+        train_s += time.perf_counter() - t0
+        trainer.step += 1
+        trainer.history.append(scalars["loss"])
+        window.append(scalars)
+        if trainer.step % args.log_every == 0 or trainer.step == cfg.steps:
+            row = dict(step=trainer.step, train_s=round(train_s, 1))
+            for key in ("loss",) + HEADS + ("grad_norm",):
+                values = [w[key] for w in window if key in w]
+                if values:
+                    row[key] = round(sum(values) / len(values), 4)
+            row["grad_norm_max"] = round(max((w.get("grad_norm", 0.0) for w in window), default=0.0), 3)
+            curve.append(row)
+            window = []
+            print(json.dumps({"curve": row}), flush=True)
+        if trainer.step in eval_at and trainer.step not in done_evals:
+            evaluate(trainer.step)
+            module.train()
+        if args.checkpoint and (trainer.step % args.checkpoint_every == 0 or trainer.step == cfg.steps):
+            trainer.save()
+    if cfg.steps not in {e["step"] for e in evals}:
+        evaluate(cfg.steps)
+    skills = [d.skill for d in train_sets]
+    if args.save:
+        save_policy(module, args.save, skills=skills, bounds=bounds)
+    summary = dict(train=evals[-1]["train"])
+    if held_sets:
+        summary["heldout"] = evals[-1]["heldout"]
+    if args.episodes:
+        from imanip.evaluation import evaluate_skills
+
+        module.eval()
+        results = evaluate_skills(module, skills, args.episodes, max_keyframes=args.max_keyframes, workers=1)
+        seconds = results.pop("_seconds")
+        summary["closed_loop"] = {s: r["success"] for s, r in results.items()}
+        summary["closed_loop_detail"] = dict(
+            {s: {k: r[k] for k in ("successes", "episodes", "failures", "keyframes_mean", "seconds_per_episode")}
+             for s, r in results.items()}, seconds=seconds)
+    summary.update(
+        steps=cfg.steps, train_seconds=round(train_s, 1), steps_per_s=round(cfg.steps / max(train_s, 1e-9), 3),
+        command="python benchmarks/learning.py " + " ".join(sys.argv[1:] if argv is None else argv),
+        curve=curve, evals=evals,
+    )
+    line = json.dumps(summary)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(line + "\n")
+    print(line, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

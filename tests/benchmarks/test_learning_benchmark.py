@@ -1,0 +1,55 @@
+"""benchmarks/learning.py: the curve, the per-head offline match and resuming."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+from synthetic_data import synthetic_dataset
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("learning_bench", ROOT / "benchmarks" / "learning.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _lines(capsys):
+    return [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
+
+
+def test_prints_a_curve_offline_match_per_head_and_resumes(tmp_path, capsys):
+    bench = _bench()
+    data = synthetic_dataset(n=8).save(tmp_path / "toy")
+    ckpt = tmp_path / "trainer.pt"
+    args = ["--data", str(data), "--steps", "4", "--eval-at", "2", "--log-every", "2", "--no-augment", "--threads", "1",
+            "--checkpoint", str(ckpt), "--checkpoint-every", "2", "--out", str(tmp_path / "out.json")]
+    assert bench.main(args) == 0
+    summary = _lines(capsys)[-1]
+    assert set(summary["train"]) >= {"trans", "rot", "grip", "collision", "all", "position_error_m"}
+    assert all(0.0 <= summary["train"][h] <= 1.0 for h in ("trans", "rot", "grip", "collision", "all"))
+    assert [c["step"] for c in summary["curve"]] == [2, 4]
+    assert {"loss_trans", "loss_rot", "loss_grip", "grad_norm"} <= set(summary["curve"][0])
+    assert [e["step"] for e in summary["evals"]] == [2, 4]
+    assert json.loads((tmp_path / "out.json").read_text())["steps"] == 4
+
+    with pytest.raises(SystemExit, match="--resume"):
+        bench.main(args)
+    longer = [a if a != "4" else "6" for a in args] + ["--resume"]
+    assert bench.main(longer) == 0
+    lines = _lines(capsys)
+    assert lines[0] == {"resumed_at": 4}
+    # the curve and evaluations before the interruption are kept
+    assert [c["step"] for c in lines[-1]["curve"]] == [2, 4, 6]
+    assert [e["step"] for e in lines[-1]["evals"]] == [2, 4, 6]
+
+
+def test_unknown_policy_field_is_named():
+    bench = _bench()
+    with pytest.raises(SystemExit, match="--set voxels: not a PolicyConfig field"):
+        bench.policy_overrides(["voxels=16"])
+    assert bench.policy_overrides(["conv_norm=none", "head_norm=false", "voxel_size=16"]) == dict(
+        conv_norm=None, head_norm=False, voxel_size=16)

@@ -1,0 +1,36 @@
+"""The cpu policy fits one recorded demo on every head: the floor under everything else.
+
+Before GroupNorm in the conv stacks and the standardised proprio reaching the heads,
+this model stayed at 11-39% after 400 steps (the gripper at its label prior).
+"""
+
+import pytest
+
+from imanip.data.dataset import KeyframeDataset
+from imanip.data.recording import record_skill
+from imanip.evaluation.offline import action_match
+from imanip.objectives.action_loss import KeyframeActionLoss
+from imanip.training.batches import DatasetSampler
+from imanip.training.single import make_policy
+from imanip.training.trainer import StageTrainer, TrainConfig
+
+pytestmark = pytest.mark.sim
+
+
+def test_cpu_policy_fits_one_turn_tap_demo_within_400_steps(simulator):
+    samples, meta, _ = record_skill("turn_tap", 1, seed=0)
+    demo = KeyframeDataset(samples, meta)
+    module = make_policy("cpu", meta["bounds"], seed=0, datasets=[demo])
+    cfg = TrainConfig(steps=400, batch_size=4, lr=1e-3, warmup_steps=100, augment=False, progress=False,
+                      checkpoint_every=0)
+    trainer = StageTrainer(module, [KeyframeActionLoss(module)], DatasetSampler([demo], seed=0), cfg)
+    history = []
+    for stop in (200, 300, 400):
+        trainer.fit(resume=False, stop_after=stop - trainer.step)
+        match = action_match(module, demo, batch=16)
+        history.append((trainer.step, match["all"]))
+        if match["all"] == 1.0:
+            break
+    heads = {h: match[h] for h in ("trans", "rot", "grip", "collision", "all")}
+    assert heads == {h: 1.0 for h in heads}, f"match per head {heads}; (step, all) {history}"
+    assert match["position_error_m"] < 0.01
