@@ -2,8 +2,11 @@
 
 Two base skills, then one new skill (B2-1N1) with iManip: demos recorded by the scripted
 experts in the simulator, the voxel policy trained on them, each stage evaluated in
-closed loop. ``budget=cpu`` took 19 min 41 s here (two CPU cores, one of them busy);
-``budget=smoke`` a few minutes (CI); ``budget=paper`` uses the paper's settings.
+closed loop. ``budget=cpu`` (20 demos, 2500 base steps, 800 steps for the new skill) took
+18 min 37 s here on two CPU cores with the two base skills' demos already recorded (a
+fresh machine records them in about a minute more) and ended with open_drawer 20 %,
+turn_tap 20 % after the base stage (docs/results.md); ``budget=smoke`` takes a few
+minutes (CI); ``budget=paper`` uses the paper's settings.
 
     imanip run recipes/quickstart.py [--set budget=smoke] [--set methods=imanip,finetune]
 """

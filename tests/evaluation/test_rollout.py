@@ -69,6 +69,7 @@ def test_a_policy_that_repeats_one_keyframe_is_stopped_as_stuck(simulator, monke
                           executor_kwargs=dict(planner="screw"))
     r = out["open_drawer"]
     assert r["failures"] == {"stuck": 1}, r
-    # two moves executed, the third identical prediction ends the episode
-    assert r["keyframes_mean"] == rollout.STUCK_REPEATS - 1
+    # it ends long before max_keyframes: the first move may still shift the hand by a few
+    # millimetres, then two identical moves, and the third identical prediction stops it
+    assert rollout.STUCK_REPEATS - 1 <= r["keyframes_mean"] <= rollout.STUCK_REPEATS
     assert r["seconds_per_episode"] > 0

@@ -36,7 +36,7 @@ def test_fitted_stats_travel_with_the_weights_and_change_the_output():
     torch.manual_seed(0)
     policy = VoxelPolicy(tiny_config(input_dropout=0.0, attn_dropout=0.0)).eval()
     td = make_batch(batch=2, n=256, seed=3)
-    module = VoxelPolicyModule(policy)
+    module = VoxelPolicyModule(policy).eval()
     before = module(td.clone())["q", "grip"]
     policy.fit_proprio_stats(torch.randn(64, policy.config.proprio_dim) * 0.05 + 0.3)
     after = module(td.clone())["q", "grip"]

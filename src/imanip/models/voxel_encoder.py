@@ -20,12 +20,24 @@ def group_count(channels: int) -> int:
     return max(1, min(8, channels // 2))
 
 
+class GroupNorm3d(nn.GroupNorm):
+    """``nn.GroupNorm`` (same parameters and state dict) that runs on a contiguous copy of a
+    channels-last 3D input and hands back channels-last: PyTorch's CPU kernel for
+    channels-last bf16 input was 2.5-3x slower than the round trip
+    (benchmarks/train_step.py)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.dim() == 5 and not x.is_contiguous() and x.is_contiguous(memory_format=torch.channels_last_3d):
+            return super().forward(x.contiguous()).contiguous(memory_format=torch.channels_last_3d)
+        return super().forward(x)
+
+
 def conv3d_block(cin: int, cout: int, kernel: int = 3, stride: int = 1, norm: Optional[str] = None) -> nn.Sequential:
     if norm not in CONV_NORMS:
         raise ValueError(f"conv3d_block: norm must be one of {CONV_NORMS}, got {norm!r}")
     layers = [nn.Conv3d(cin, cout, kernel, stride=stride, padding=kernel // 2)]
     if norm == "group":
-        layers.append(nn.GroupNorm(group_count(cout), cout))
+        layers.append(GroupNorm3d(group_count(cout), cout))
     layers.append(nn.LeakyReLU(_SLOPE, inplace=True))
     return nn.Sequential(*layers)
 
