@@ -23,9 +23,7 @@ def keyframe_frames(ds: KeyframeDataset, episodes: int = 0) -> KeyframeDataset:
     first[1:] = (ep[1:] != ep[:-1]) | (kf[1:] != kf[:-1])
     if episodes:
         first &= ep < episodes
-    rows = ds.data[torch.nonzero(first).squeeze(-1)]
-    rows = rows.to_tensordict() if hasattr(rows, "to_tensordict") else rows
-    return KeyframeDataset(rows, dict(ds.meta, samples=int(first.sum())))
+    return ds.take(first)
 
 
 def main(argv=None) -> int:

@@ -95,14 +95,9 @@ def subsample(ds, limit: int, seed: int):
     """At most ``limit`` samples, a fixed random choice (offline evaluation cost)."""
     import torch
 
-    from imanip.data.dataset import KeyframeDataset
-
     if not limit or len(ds) <= limit:
         return ds
-    keep = torch.randperm(len(ds), generator=torch.Generator().manual_seed(seed))[:limit].sort().values
-    data = ds.data[keep]
-    data = data.to_tensordict() if hasattr(data, "to_tensordict") else data
-    return KeyframeDataset(data, dict(ds.meta, samples=int(limit)))
+    return ds.take(torch.randperm(len(ds), generator=torch.Generator().manual_seed(seed))[:limit].sort().values)
 
 
 def match_over(module, sets) -> dict:

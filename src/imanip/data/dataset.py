@@ -118,6 +118,16 @@ class KeyframeDataset:
             raise ValueError(f"{path}: meta.json says {meta['samples']} samples, the buffer holds {data.shape[0]}")
         return cls(data, meta, rb)
 
+    def take(self, rows: torch.Tensor, **meta) -> "KeyframeDataset":
+        """These rows (indices or a bool mask) as an in-memory dataset; ``meta`` updates its metadata."""
+        rows = torch.as_tensor(rows)
+        if rows.dtype == torch.bool:
+            rows = torch.nonzero(rows.reshape(-1)).squeeze(-1)
+        data = self.data[rows]
+        data = data.to_tensordict() if hasattr(data, "to_tensordict") else data
+        data = data.exclude("index") if "index" in data.keys() else data
+        return KeyframeDataset(data, dict(self.meta, samples=int(rows.numel()), **meta))
+
     def first_episodes(self, count: int) -> "KeyframeDataset":
         """The samples of episodes ``0 .. count - 1`` only (in memory)."""
         if count < 1:
@@ -125,12 +135,7 @@ class KeyframeDataset:
         have = self.episodes()
         if count > have:
             raise ValueError(f"{self.skill}: asked for {count} episodes, the dataset holds {have}")
-        keep = torch.nonzero(self.data.get("episode").reshape(-1) < count).squeeze(-1)
-        data = self.data[keep]
-        data = data.to_tensordict() if hasattr(data, "to_tensordict") else data
-        data = data.exclude("index") if "index" in data.keys() else data
-        meta = dict(self.meta, episodes=count, samples=int(keep.numel()))
-        return KeyframeDataset(data, meta)
+        return self.take(self.data.get("episode").reshape(-1) < count, episodes=count)
 
     def episodes(self) -> int:
         return int(self.meta.get("episodes", int(self.data["episode"].max()) + 1))

@@ -13,6 +13,7 @@ predicts again the scene no longer changes and every further step would be the s
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Callable, Optional, Sequence
@@ -27,8 +28,6 @@ STUCK_REPEATS = 3
 
 def same_keyframe(a: torch.Tensor, b: torch.Tensor, pos_tol: float = 0.005, rot_tol_deg: float = 2.5) -> bool:
     """Two (9,) keyframe actions that send the robot to the same place the same way."""
-    import math
-
     if a is None or b is None:
         return False
     close = float((a[:3] - b[:3]).norm()) <= pos_tol

@@ -28,7 +28,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
 
 from .rotation import DEFAULT_RESOLUTION, bins_to_quaternion, normalize_quaternion, quaternion_to_bins
-from .voxelizer import BoundsLike, bounds_tuple, gather_voxels, point_to_voxel_index, voxel_index_to_point
+from .voxelizer import BoundsLike, argmax_voxel, bounds_tuple, gather_voxels, point_to_voxel_index, voxel_index_to_point
 
 Q_KEYS = {"trans": ("q", "trans"), "rot": ("q", "rot"), "grip": ("q", "grip"), "collision": ("q", "collision")}
 OFFSET_KEY = ("q", "offset")
@@ -103,8 +103,7 @@ def decode_action(
     if trans.dim() != 4 or not (trans.shape[1] == trans.shape[2] == trans.shape[3]):
         raise ValueError(f"decode_action: {keys['trans']} must be (B, V, V, V), got {tuple(trans.shape)}")
     b, v = trans.shape[0], trans.shape[1]
-    flat = trans.reshape(b, -1).argmax(dim=-1)
-    trans_idx = torch.stack([flat // (v * v), (flat // v) % v, flat % v], dim=-1)
+    trans_idx = argmax_voxel(trans)
     rot = td.get(keys["rot"])
     if rot.dim() != 3 or rot.shape[:2] != (b, 3):
         raise ValueError(f"decode_action: {keys['rot']} must be ({b}, 3, bins), got {tuple(rot.shape)}")

@@ -168,8 +168,10 @@ class PolicyConfig:
             fail(f"voxel_size ({self.voxel_size}) must be a positive multiple of patch_size ({self.patch_size})")
         if self.language not in LANGUAGE_ENCODERS:
             fail(f"language must be one of {LANGUAGE_ENCODERS}, got {self.language!r}")
-        if self.conv_norm not in (None, "group"):
-            fail(f"conv_norm must be None or 'group', got {self.conv_norm!r}")
+        from .voxel_encoder import CONV_NORMS
+
+        if self.conv_norm not in CONV_NORMS:
+            fail(f"conv_norm must be {' or '.join(repr(n) for n in CONV_NORMS)}, got {self.conv_norm!r}")
         if self.autocast not in AUTOCAST_DTYPES:
             fail(f"autocast must be one of {AUTOCAST_DTYPES}, got {self.autocast!r}")
         if self.extension_dim % self.latent_heads:

@@ -34,6 +34,7 @@ from torch import Tensor, nn
 
 from .patching import tokens_to_grid
 from .voxel_encoder import conv3d_block
+from .voxelizer import argmax_voxel, gather_voxels
 
 _SLOPE = 0.02
 
@@ -103,13 +104,12 @@ class ActionDecoder(nn.Module):
         """The fused voxel feature and the patch token at ``index`` (B, 3), or at the argmax."""
         b, v = trans.shape[0], self.voxel_size
         if index is None:
-            flat = trans.detach().reshape(b, -1).argmax(dim=-1)
-            index = torch.stack([flat // (v * v), (flat // v) % v, flat % v], dim=-1)
+            index = argmax_voxel(trans.detach())
         elif index.shape != (b, 3):
             raise ValueError(f"ActionDecoder: target index must be ({b}, 3), got {tuple(index.shape)}")
         index = index.long().clamp(0, v - 1)
+        voxel = gather_voxels(x, index)
         rows = torch.arange(b, device=x.device)
-        voxel = x[rows, :, index[:, 0], index[:, 1], index[:, 2]]
         g, p = self.grid_patches, self.patch_size
         patch = (index[:, 0] // p) * g * g + (index[:, 1] // p) * g + index[:, 2] // p
         return torch.cat([voxel.float(), tokens[rows, patch].float()], dim=-1)

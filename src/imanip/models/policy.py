@@ -255,8 +255,7 @@ class VoxelPolicy(nn.Module):
             tokens = self.patchify(feats)
             proprio = self.proprio_encoder(low_dim)
             out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio)
-            out = self.decoder(out_tokens, feats, low_dim if self.config.proprio_to_heads else None,
-                               target_index if self.config.local_features else None)
+            out = self.decoder(out_tokens, feats, low_dim, target_index)
         return {k: out[k].float() for k in OUTPUT_KEYS + ("offset",) if k in out}
 
     def forward(

@@ -92,6 +92,13 @@ def voxel_offset(xyz: Tensor, idx: Tensor, bounds: BoundsLike, voxel_size: int) 
     return (rel - idx.to(torch.float64) - 0.5).clamp(-0.5, 0.5).to(torch.float32)
 
 
+def argmax_voxel(logits: Tensor) -> Tensor:
+    """(B, V, V, V) scores -> (B, 3) long: the (i, j, k) of each sample's highest voxel."""
+    b, v = logits.shape[0], logits.shape[-1]
+    flat = logits.reshape(b, -1).argmax(dim=-1)
+    return torch.stack([flat // (v * v), (flat // v) % v, flat % v], dim=-1)
+
+
 def gather_voxels(grid: Tensor, idx: Tensor) -> Tensor:
     """Per-voxel channels (B, C, V, V, V) at indices (B, 3) -> (B, C)."""
     b, c, v = grid.shape[0], grid.shape[1], grid.shape[-1]
