@@ -137,6 +137,8 @@ def main(argv=None) -> int:
     p.add_argument("--max-yaw-deg", type=float, default=0.0, help="SE(3) augmentation yaw range in degrees (PerAct: 45)")
     p.add_argument("--translation-fraction", type=float, default=0.125, help="SE(3) augmentation's shift, of the bounds")
     p.add_argument("--balance", default="keyframe", choices=("keyframe", "uniform"))
+    p.add_argument("--keyframe-share", type=float, default=None,
+                   help="share of each keyframe group's draws on its keyframe observation (default: uniform in the group)")
     p.add_argument("--config", default="cpu", choices=("cpu", "paper"))
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--seed", type=int, default=0)
@@ -173,14 +175,17 @@ def main(argv=None) -> int:
     )
     curve, evals = [], []
     trainer = StageTrainer(
-        module, [KeyframeActionLoss(module)], DatasetSampler(train_sets, seed=args.seed, balance=args.balance), cfg,
+        module, [KeyframeActionLoss(module)], DatasetSampler(train_sets, seed=args.seed, balance=args.balance,
+                                                       keyframe_share=args.keyframe_share), cfg,
         checkpoint=args.checkpoint or None, extra_state=lambda: dict(curve=curve, evals=evals),
     )
     train_s = 0.0
     if args.checkpoint and Path(args.checkpoint).is_file():
         if not args.resume:
             raise SystemExit(f"learning.py: {args.checkpoint} exists: pass --resume to continue it")
-        state = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+        from imanip.files import load_tensors
+
+        state = load_tensors(args.checkpoint, "training checkpoint")
         trainer.load_state_dict(state)
         curve[:] = state.get("extra", {}).get("curve", [])
         evals[:] = state.get("extra", {}).get("evals", [])

@@ -26,6 +26,7 @@ import torch
 from tensordict import TensorDict
 
 from imanip.models import PolicyConfig, TokenEmbeddingLanguageEncoder, VoxelPolicy, VoxelPolicyModule, Voxelizer
+from imanip.models.autocast import autocast_dtype
 from imanip.objectives import KeyframeActionLoss, SE3Augmentation
 
 POINTS = 128 * 128
@@ -118,6 +119,7 @@ def bench_cpu(seconds: float, **overrides) -> dict:
     out = {
         "config": "cpu",
         "autocast": cfg.autocast,
+        "autocast_here": str(autocast_dtype(cfg.autocast, torch.device("cpu"))),
         "optimizer": opt_name,
         "params": sum(p.numel() for p in policy.parameters()),
         "points_per_sample": POINTS,

@@ -42,10 +42,11 @@ def test_run_refuses_bad_input_naming_it(tmp_path):
     out = run(str(bad))
     assert out.returncode == 1 and "defines no BUDGETS" in out.stderr
     out = run(str(ROOT / "recipes" / "quickstart.py"), "--set", "scenario=B5-5N2", "--out", str(tmp_path / "o"))
-    assert out.returncode == 1 and "needs 15 skills" in out.stderr or "needs" in out.stderr
+    assert out.returncode == 1 and "needs 15 skills" in out.stderr
 
 
 @pytest.mark.sim
+@pytest.mark.slow  # three minutes on two cores: records, trains, evaluates both stages
 def test_quickstart_smoke_end_to_end(simulator, tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "imanip.cli", "run", str(ROOT / "recipes" / "quickstart.py"), "--set", "budget=smoke",

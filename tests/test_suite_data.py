@@ -29,7 +29,7 @@ def test_bad_suites_are_refused(tmp_path):
         Suite("x", ("open_drawer", "fly")).validate()
     path = tmp_path / "bad.json"
     path.write_text(json.dumps({"skills": ["a"]}))
-    with pytest.raises(ValueError, match="missing key 'name'"):
+    with pytest.raises(ValueError, match=r"missing key\(s\) \['name'\]"):
         Suite.from_json(path)
 
 

@@ -18,6 +18,31 @@ def _fail(command: str, exc: BaseException) -> int:
     return 2 if isinstance(exc, SimulatorUnavailable) else 1
 
 
+def _count(minimum: int):
+    """An argparse type: an integer >= ``minimum``, refused with the bound named."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value != value or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
+    return value
+
+
 def _cmd_doctor(args) -> int:
     from .doctor import format_report, run_checks
 
@@ -48,6 +73,7 @@ def _cmd_skills(args) -> int:
     if args.json:
         print(json.dumps(rows))
     else:
+        print(f"{'skill':<18} {'variation':<16} {'n':>3}  {'horizon':<7} {'kf':>5}  instruction")
         for r in rows:
             print(
                 f"{r['name']:<18} {r['variation_type']:<16} {r['variation_count']:>3}  "
@@ -64,6 +90,8 @@ def _cmd_record(args) -> int:
     from .data.recording import record_skill
     from .doctor import SimulatorUnavailable
 
+    # Refuse a folder we must not write before spending minutes recording into it.
+    KeyframeDataset.check_target(args.out, overwrite=args.overwrite)
     bar = tqdm(total=args.episodes, desc=f"record {args.skill}", unit="demo", file=sys.stderr)
 
     def progress(ok, attempted):
@@ -82,7 +110,7 @@ def _cmd_record(args) -> int:
         return _fail("record", exc)
     finally:
         bar.close()
-    KeyframeDataset(samples, meta).save(args.out)
+    KeyframeDataset(samples, meta).save(args.out, overwrite=args.overwrite)
     out = stats.summary()
     out.update(samples=len(samples), out=str(args.out), waypoint_agreement=meta["waypoint_agreement"])
     print(json.dumps(out))
@@ -114,11 +142,15 @@ def _cmd_replay(args) -> int:
 def _cmd_train(args) -> int:
     from .training.single import train_policy
 
+    if args.warmup_steps >= args.steps > 0:
+        print(f"imanip train: warning: --warmup-steps {args.warmup_steps} >= --steps {args.steps}: the learning "
+              "rate never leaves its warm-up ramp", file=sys.stderr)
     try:
         result = train_policy(
             data=args.data, out=args.out, config=args.config, steps=args.steps, batch_size=args.batch_size,
             lr=args.lr, seed=args.seed, resume=args.resume, augment=not args.no_augment,
             balance=args.balance, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
+            overwrite=args.overwrite,
         )
     except (FileNotFoundError, ValueError) as exc:
         return _fail("train", exc)
@@ -150,7 +182,7 @@ def _cmd_eval(args) -> int:
     try:
         results = evaluate_skills(
             module, skills, args.episodes, max_keyframes=args.max_keyframes, video_dir=args.video, progress=progress,
-            workers=args.workers,
+            workers=args.workers, videos=args.videos,
         )
     except SimulatorUnavailable as exc:
         return _fail("eval", exc)
@@ -178,7 +210,7 @@ def _cmd_run(args) -> int:
 
     try:
         recipe = load_recipe(args.recipe)
-        cfg = resolve_config(recipe, args.set or [])
+        cfg = resolve_config(recipe, (args.set or []) + (["overwrite=true"] if args.overwrite else []))
     except (FileNotFoundError, ValueError) as exc:
         return _fail("run", exc)
     out = args.out or f"runs/{Path(args.recipe).stem}_{cfg.get('budget', 'cpu')}"
@@ -202,6 +234,13 @@ def _cmd_report(args) -> int:
         docs = [load_run(p) for p in args.runs]
     except (FileNotFoundError, ValueError) as exc:
         return _fail("report", exc)
+    seen: dict = {}
+    for given, doc in zip(args.runs, docs):
+        real = str(Path(doc["path"]).resolve())
+        if real in seen:
+            # Counting one run twice would pass it off as two seeds.
+            return _fail("report", ValueError(f"{given} and {seen[real]} are the same run ({real})"))
+        seen[real] = given
     if len(docs) == 1:
         doc = docs[0]
         if args.json:
@@ -209,10 +248,12 @@ def _cmd_report(args) -> int:
         else:
             print(markdown_report(doc))
         run_dir = Path(doc["path"]).parent
-        try:
-            finish_run(doc, run_dir)
-        except OSError:
-            pass  # a read-only run folder still gets its report on stdout
+        if args.write:
+            try:
+                report = finish_run(doc, run_dir)
+                print(f"imanip report: wrote {report} and {run_dir / 'plots'}/", file=sys.stderr)
+            except OSError as exc:  # a read-only run folder still gets its report on stdout
+                print(f"imanip report: could not write into {run_dir} ({exc.strerror})", file=sys.stderr)
         return 0
     table = compare_runs(docs)
     if args.json:
@@ -224,6 +265,7 @@ def _cmd_report(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="imanip", description="Skill-incremental learning for robotic manipulation")
+    parser.add_argument("--verbose", action="store_true", help="show the libraries' INFO logging")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("doctor", help="check versions, the Vulkan render device and CUDA")
@@ -239,25 +281,26 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("skills", help="list the skill suite")
     p.add_argument("--json", action="store_true", help="print a JSON list")
     p.add_argument(
-        "--measure", type=int, default=3, metavar="SEEDS",
-        help="expert episodes per skill to measure mean keyframes (0: skip, report the declared horizon)",
+        "--measure", type=_count(0), default=0, metavar="SEEDS",
+        help="run SEEDS expert episodes per skill to measure its mean keyframes, the kf column (default 0: skip)",
     )
     p.set_defaults(func=_cmd_skills)
 
     p = sub.add_parser("record", help="record expert demonstrations of a skill as keyframe samples")
     p.add_argument("--skill", required=True, help="skill name (see `imanip skills`)")
-    p.add_argument("--episodes", type=int, required=True, help="successful demos to keep")
-    p.add_argument("--out", required=True, help="dataset folder to write")
-    p.add_argument("--seed", type=int, default=0, help="first seed; later attempts use the next seeds")
-    p.add_argument("--augment-every", type=int, default=10, help="demo-augmentation stride in frames (0: off)")
+    p.add_argument("--episodes", type=_count(1), required=True, help="successful demos to keep")
+    p.add_argument("--out", required=True, help="dataset folder to write (empty or new)")
+    p.add_argument("--overwrite", action="store_true", help="replace the dataset already in --out")
+    p.add_argument("--seed", type=_count(0), default=0, help="first seed; later attempts use the next seeds")
+    p.add_argument("--augment-every", type=_count(0), default=10, help="demo-augmentation stride in frames (0: off)")
     p.add_argument("--keyframes", choices=["waypoints", "heuristic"], default="waypoints",
                    help="keyframe labels: the expert's commanded waypoints, or PerAct's discovery on the dense trajectory")
-    p.add_argument("--workers", type=int, default=1, help="processes attempting seeds side by side (same demos)")
+    p.add_argument("--workers", type=_count(1), default=1, help="processes attempting seeds side by side (same demos)")
     p.set_defaults(func=_cmd_record)
 
     p = sub.add_parser("replay", help="execute datasets' keyframe labels open loop on their own seeds (a data check)")
     p.add_argument("data", nargs="+", help="dataset folders written by `imanip record`")
-    p.add_argument("--episodes", type=int, default=None, help="replay only the first N episodes")
+    p.add_argument("--episodes", type=_count(1), default=None, help="replay only the first N episodes")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_replay)
 
@@ -265,26 +308,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", nargs="+", required=True, help="dataset folders written by `imanip record`")
     p.add_argument("--out", required=True, help="run folder (policy.pt, trainer.pt, logs)")
     p.add_argument("--config", choices=["cpu", "paper"], default="cpu")
-    p.add_argument("--steps", type=int, default=3000)
-    p.add_argument("--batch-size", type=int, default=4)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=_count(0), default=3000)
+    p.add_argument("--batch-size", type=_count(1), default=4)
+    p.add_argument("--lr", type=_positive_float, default=1e-3)
+    p.add_argument("--seed", type=_count(0), default=0)
     p.add_argument("--no-augment", action="store_true")
     p.add_argument("--balance", choices=["keyframe", "uniform"], default="keyframe",
                    help="batches: every skill and keyframe index equally often, or every stored sample")
-    p.add_argument("--warmup-steps", type=int, default=100)
+    p.add_argument("--warmup-steps", type=_count(0), default=100)
     p.add_argument("--grad-clip", type=float, default=1.0, help="clip the gradient norm to this (0: off)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/trainer.pt")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier `imanip train` in --out")
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("eval", help="roll a policy checkpoint out in the simulator")
     p.add_argument("checkpoint")
     p.add_argument("--skills", default=None, help="comma-separated skill names (default: the checkpoint's)")
-    p.add_argument("--episodes", type=int, default=25)
-    p.add_argument("--max-keyframes", type=int, default=25)
+    p.add_argument("--episodes", type=_count(1), default=25)
+    p.add_argument("--max-keyframes", type=_count(1), default=25)
     p.add_argument("--json", action="store_true")
-    p.add_argument("--video", default=None, help="folder for per-episode videos")
-    p.add_argument("--workers", type=int, default=None, help="processes for the episodes (default: by core count)")
+    p.add_argument("--video", default=None, metavar="DIR",
+                   help="film episodes at the control rate, captioned, as DIR/<skill>_ep<i>_<ok|fail>.mp4")
+    p.add_argument("--videos", type=_count(1), default=None, metavar="N",
+                   help="with --video: film only the first N episodes of each skill (default: all)")
+    p.add_argument("--workers", type=_count(1), default=None, help="processes for the episodes (default: by core count)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("run", help="run a recipe (an experiment composed in Python)")
@@ -292,11 +339,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a recipe setting (repeatable)")
     p.add_argument("--out", default=None, help="experiment folder (default runs/<recipe>_<budget>)")
     p.add_argument("--resume", action="store_true", help="continue the runs found in --out")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace this experiment's earlier runs in --out (nothing else there is touched)")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("report", help="report one run, or compare several")
     p.add_argument("runs", nargs="+", help="run folders (or results.json files)")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--write", action="store_true",
+                   help="also (re)write the run's report.md and plots/ (default: only print)")
     p.set_defaults(func=_cmd_report)
     return parser
 
@@ -304,7 +355,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    import logging
+
+    # TorchRL announces every storage it allocates at INFO.
+    logging.getLogger("torchrl").setLevel(logging.INFO if args.verbose else logging.WARNING)
+    from .files import DataFileError, FolderLocked
+
+    try:
+        return int(args.func(args) or 0)
+    except (DataFileError, FolderLocked, FileExistsError, FileNotFoundError, ValueError, KeyError) as exc:
+        # Bad input reaches here from any command: one line, never a traceback.
+        return _fail(args.command, exc)
 
 
 if __name__ == "__main__":

@@ -43,6 +43,10 @@ EXPERIMENT_KEYS = dict(
     memory_fraction=-1.0,
     selector="",
     freeze="",
+    # replace this experiment's earlier runs in --out (never anything else there)
+    overwrite=False,
+    # rollout videos per skill per stage (RUN/videos/, and the logger)
+    videos=0,
 )
 
 
@@ -61,14 +65,22 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, ke
         suffix = "" if keyframes == "waypoints" else f"_{keyframes}"
         path = Path(data_dir) / f"{skill}_{demos}demos_seed{seed}{suffix}"
         if (path / "meta.json").is_file():
-            ds = KeyframeDataset.load(path)
-            if ds.meta.get("keyframe_source", "heuristic") == keyframes:
-                out[skill] = ds
-                continue
-            log(f"{path} holds {ds.meta.get('keyframe_source', 'heuristic')} keyframes, not {keyframes}: re-recording")
+            from .data.dataset import LEGACY_BUFFER
+
+            if (path / LEGACY_BUFFER).is_dir():
+                # Our own cache in the pickled layout older versions wrote: record it anew.
+                log(f"{path} was recorded in the older TorchRL-buffer layout: re-recording")
+            else:
+                ds = KeyframeDataset.load(path)
+                if ds.meta.get("keyframe_source", "heuristic") == keyframes:
+                    log(f"demos of {skill}: {path.resolve()} ({len(ds)} samples, cached)")
+                    out[skill] = ds
+                    continue
+                log(f"{path} holds {ds.meta.get('keyframe_source', 'heuristic')} keyframes, not {keyframes}: "
+                    "re-recording")
         log(f"recording {demos} demos of {skill} -> {path}")
         samples, meta, stats = record_skill(skill, demos, seed=seed, keyframes=keyframes)
-        KeyframeDataset(samples, meta).save(path)
+        KeyframeDataset(samples, meta).save(path, overwrite=True)
         log(f"  {json.dumps(stats.summary())}")
         out[skill] = KeyframeDataset.load(path)
     return out
@@ -88,19 +100,24 @@ def policy_digest(module) -> str:
     return h.hexdigest()
 
 
-def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None):
+def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: int = 0):
     """Closed-loop success per skill. Results are remembered per (policy digest, skill): methods
     that start from the same base policy evaluate its stage once (the seeds are fixed, so a
-    second evaluation would repeat the first exactly)."""
+    second evaluation would repeat the first exactly).
+
+    ``videos``: film that many episodes per skill per stage into ``RUN/videos/stage_<t>/``
+    and send them to the run's logger (the learner passes ``stage``, ``out``, ``logger``)."""
     from tqdm import tqdm
 
     from .evaluation import evaluate_skills
 
     cache: dict = {}
 
-    def evaluate(module, skills):
+    def evaluate(module, skills, stage=None, out=None, logger=None):
         digest = policy_digest(module)
-        known = {s: cache[(digest, s)] for s in skills if (digest, s) in cache}
+        filming = bool(videos) and out is not None and stage is not None
+        # A cached result has no video: film again rather than skip the stage's videos.
+        known = {s: cache[(digest, s)] for s in skills if (digest, s) in cache and not filming}
         todo = [s for s in skills if s not in known]
         if not todo:
             return known
@@ -114,9 +131,17 @@ def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None):
             bar.refresh()
 
         try:
-            res = evaluate_skills(module, todo, episodes, max_keyframes=max_keyframes, progress=progress, workers=workers)
+            res = evaluate_skills(module, todo, episodes, max_keyframes=max_keyframes, progress=progress, workers=workers,
+                                  video_dir=str(Path(out) / "videos" / f"stage_{stage}") if filming else None,
+                                  videos=int(videos) if filming else None)
         finally:
             bar.close()
+        if filming and logger is not None and hasattr(logger, "log_video"):
+            from .evaluation.video import read_video
+
+            for s in todo:
+                for k, path in enumerate(res[s].get("videos", [])):
+                    logger.log_video(f"video/{s}_{k}", read_video(path)[None], step=int(stage))
         for s in todo:
             cache[(digest, s)] = res[s]["success"]
         return {s: known[s] if s in known else res[s]["success"] for s in skills}
@@ -185,14 +210,19 @@ def finish_run(doc: dict, run_dir: Path) -> Path:
     from .report.plots import write_plots
     from .report.tables import markdown_report
 
+    from .files import atomic_write_text
+
     report = run_dir / "report.md"
-    report.write_text(markdown_report(doc))
+    atomic_write_text(report, markdown_report(doc))
     write_plots(doc, run_dir / "plots")
     return report
 
 
-def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dict]:
+def run_experiment(cfg: dict, out: str | Path, resume: bool = False, overwrite: bool = False) -> list[dict]:
     """Run every method x seed of ``cfg`` on its scenario; returns the runs' results.
+
+    ``out`` must be empty, or hold this experiment's own runs and ``resume`` (continue
+    them) or ``overwrite`` (delete those runs, nothing else) be given.
 
     Under ``torchrun`` every rank calls this: rank 0 records the demos (the others load
     them), and writes results, reports and plots.
@@ -204,12 +234,21 @@ def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dic
     from .training.trainer import TrainConfig
 
     out = Path(out)
-    scenario = Scenario.parse(cfg["scenario"], skill_order(cfg))
+    import imanip_envs
+
+    scenario = Scenario.parse(cfg["scenario"], skill_order(cfg), known=imanip_envs.SKILLS)
     methods = [method_from(cfg, m) for m in cfg["methods"]]
+    if dist_utils.is_main():
+        from .files import claim_output
+
+        owned = [f"{m.name}_seed{seed}" for m in methods for seed in cfg["seeds"]] + ["comparison.md"]
+        claim_output(out, owned, overwrite=overwrite or bool(cfg.get("overwrite")), command="imanip run",
+                     resumable=resume)
+    dist_utils.barrier()
     with dist_utils.main_first():
         datasets = prepare_datasets(scenario.skills, int(cfg["demos"]), cfg["data_dir"])
     main = dist_utils.is_main()
-    evaluate = sim_evaluator(int(cfg["episodes"]), int(cfg["max_keyframes"]))
+    evaluate = sim_evaluator(int(cfg["episodes"]), int(cfg["max_keyframes"]), videos=int(cfg.get("videos", 0)))
     docs = []
     for method in methods:
         for seed in cfg["seeds"]:
@@ -218,10 +257,10 @@ def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dic
                 raise ValueError(f"{run_dir}: holds results from another run; choose another --out")
             done = run_dir / "run.pt"
             if done.exists() and resume:
-                import torch
+                from .files import load_tensors, read_json
 
-                if torch.load(done, map_location="cpu", weights_only=False)["completed"] == len(scenario):
-                    docs.append(json.loads((run_dir / "results.json").read_text()))
+                if load_tensors(done, "run checkpoint").get("completed") == len(scenario):
+                    docs.append(read_json(run_dir / "results.json", "results file"))
                     if main:
                         log(f"{run_dir}: already complete")
                     continue
@@ -241,13 +280,17 @@ def run_experiment(cfg: dict, out: str | Path, resume: bool = False) -> list[dic
             docs.append(doc)
             if not main:
                 continue
-            (run_dir / "results.json").write_text(json.dumps(doc, indent=1))
+            from .files import atomic_write_json
+
+            atomic_write_json(run_dir / "results.json", doc)
             report = finish_run(doc, run_dir)
             print(f"\n{method.name} (seed {seed}) on {scenario.spec}\n")
             print(success_table(doc))
             print(f"\nreport: {report}")
     if len(docs) > 1 and main:
         table = comparison_table(compare_runs(docs))
-        (out / "comparison.md").write_text(table + "\n")
+        from .files import atomic_write_text
+
+        atomic_write_text(out / "comparison.md", table + "\n")
         print("\n" + table + f"\n\ncomparison: {out / 'comparison.md'}")
     return docs

@@ -52,14 +52,9 @@ class Suite:
 
     @classmethod
     def from_json(cls, path: str | Path) -> "Suite":
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: invalid JSON ({exc})") from exc
-        for key in ("name", "skills"):
-            if key not in data:
-                raise ValueError(f"{path}: missing key {key!r} (a suite needs 'name' and 'skills')")
+        from .files import read_json
+
+        data = read_json(path, "suite", required=("name", "skills"))
         return cls(data["name"], tuple(data["skills"]), data.get("base"), data.get("description", ""))
 
     def to_json(self) -> str:

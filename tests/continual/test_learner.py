@@ -109,7 +109,7 @@ def test_methods_can_start_from_a_trained_base_policy(datasets, tmp_path):
                                cfg, log=lambda *_: None)
     doc = learner.run(resume=False, stop_in_stage=(1, 1))
     assert doc == {"stopped_at": (1, 1)}
-    state = torch.load(tmp_path / "run" / "run.pt", weights_only=False)
+    state = torch.load(tmp_path / "run" / "run.pt", weights_only=True)
     assert state["results"][0]["steps"] == 0 and state["results"][0]["final_loss"] is None
     loaded = state["policy"]["state_dict"]
     assert all(torch.equal(loaded[k], v) for k, v in base.policy.state_dict().items()), "stage 0 kept the base weights"
@@ -120,3 +120,80 @@ def test_methods_can_start_from_a_trained_base_policy(datasets, tmp_path):
     with pytest.raises(ValueError, match="already grown"):
         ContinualLearner(scenario, preset("finetune"), datasets, offline_evaluator(datasets), tmp_path / "run2",
                          cfg, log=lambda *_: None).run()
+
+
+def _run_state(out):
+    from imanip.files import load_tensors
+
+    doc = json.loads((out / "results.json").read_text())
+    for stage in doc["stages"]:
+        stage.pop("seconds")
+    return doc, load_tensors(out / "run.pt")["policy"]["state_dict"]
+
+
+def test_sigkill_at_a_random_moment_in_each_stage_then_resume_is_exact(tmp_path):
+    """A real process, killed with SIGKILL at a random moment of each stage (training,
+    selection, evaluation or saving), resumed: the same results and bit-identical weights."""
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    worker = [sys.executable, str(Path(__file__).with_name("kill_worker.py"))]
+    subprocess.run(worker + [str(tmp_path / "full")], check=True, timeout=600)
+    reference, weights = _run_state(tmp_path / "full")
+    rng = random.Random()
+    for stage in (0, 1):
+        out = tmp_path / f"killed_in_{stage}"
+        proc = subprocess.Popen(worker + [str(out)])
+        deadline = time.time() + 300
+        # Wait for this stage's first checkpoint, then let it run a random while longer.
+        while not (out / f"stage_{stage}" / "trainer.pt").exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.02)
+        time.sleep(rng.uniform(0.0, 1.5))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        subprocess.run(worker + [str(out)], check=True, timeout=600)
+        doc, got = _run_state(out)
+        assert doc == reference, f"killed in stage {stage}: results differ"
+        assert all(torch.equal(got[k], v) for k, v in weights.items()), f"killed in stage {stage}: weights differ"
+
+
+class _RecordingLogger:
+    def __init__(self):
+        self.scalars, self.hparams = [], None
+
+    def log_scalar(self, name, value, step=None):
+        self.scalars.append((name, step, value))
+
+    def log_hparams(self, cfg):
+        self.hparams = cfg
+
+
+def test_every_continual_metric_reaches_the_logger_even_at_a_tiny_budget(datasets, tmp_path):
+    logger = _RecordingLogger()
+    scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
+    cfg = _config(3)
+    cfg.train.log_every = 25  # more than the stage's steps: the last step is logged anyway
+    doc = ContinualLearner(scenario, preset("imanip"), datasets, offline_evaluator(datasets), tmp_path, cfg,
+                           logger=logger, log=lambda *_: None).run()
+    got = {(name, step): value for name, step, value in logger.scalars}
+    assert ("stage0/loss", 3) in got and ("stage1/loss", 3) in got
+    assert got[("success/s0", 1)] == doc["stages"][1]["success"]["s0"]
+    assert got[("continual/all", 1)] == pytest.approx(doc["metrics"]["all"][1])
+    assert got[("summary/avg_all", 1)] == pytest.approx(doc["metrics"]["avg_all"])
+    assert ("cost/trainable_params", 1) in got
+    assert logger.hparams["method.selector"] == "temporal" and logger.hparams["scenario"] == "B1-1N1"
+
+
+@pytest.mark.parametrize("method, term", [("ewc", "loss_ewc"), ("lwf", "loss_lwf"), ("tib", "loss_distill")])
+def test_a_methods_regulariser_is_trained_from_the_first_incremental_stage(datasets, tmp_path, method, term):
+    logger = _RecordingLogger()
+    scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
+    ContinualLearner(scenario, preset(method), datasets, offline_evaluator(datasets), tmp_path, _config(3),
+                     logger=logger, log=lambda *_: None).run()
+    names = {name for name, _, _ in logger.scalars}
+    assert f"stage0/{term}" not in names, "nothing to regularise towards in the base stage"
+    assert f"stage1/{term}" in names, f"{method} trained stage 1 without its {term}"

@@ -57,6 +57,9 @@ def test_bad_action_shape_is_named(simulator):
     td = env.reset()
     with pytest.raises(ValueError, match="'action' must have shape"):
         env.step(td.set("action", torch.zeros(5)))
+    bad = torch.tensor([float("nan"), 0, 0.3, 0, 1, 0, 0, 1, 0])
+    with pytest.raises(ValueError, match="NaN or infinite"):  # stopped before the motion planner
+        env.step(td.set("action", bad))
     env.close()
 
 

@@ -73,3 +73,22 @@ def test_a_policy_that_repeats_one_keyframe_is_stopped_as_stuck(simulator, monke
     # millimetres, then two identical moves, and the third identical prediction stops it
     assert rollout.STUCK_REPEATS - 1 <= r["keyframes_mean"] <= rollout.STUCK_REPEATS
     assert r["seconds_per_episode"] > 0
+
+
+def test_videos_hold_the_dense_motion_between_keyframes(simulator, monkeypatch, tmp_path):
+    from imanip.evaluation import rollout
+    from imanip.evaluation.video import read_video
+
+    def lift(module, obs):
+        # 5 cm above the hand, pointing down, gripper open: a real move of tens of control steps
+        target = obs["low_dim"][3:6] + torch.tensor([0.0, 0.0, 0.05])
+        return torch.cat([target, torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0, 0.0])])
+
+    monkeypatch.setattr(rollout, "policy_action", lift)
+    out = evaluate_skills(make_policy("cpu"), ["open_drawer"], episodes=2, max_keyframes=2, workers=1,
+                          executor_kwargs=dict(planner="screw"), video_dir=str(tmp_path), videos=1)
+    paths = out["open_drawer"]["videos"]
+    assert len(paths) == 1 and paths[0].endswith(".mp4"), "only the first episode is filmed"
+    frames = read_video(paths[0])
+    # more than one frame per keyframe plus the held outcome: the motion itself is in the video
+    assert frames.shape[0] > 2 + 20 and frames.shape[1] == 3

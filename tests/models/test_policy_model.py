@@ -29,14 +29,26 @@ def _check_outputs(td, b, v, hidden):
         assert torch.isfinite(td[key]).all()
 
 
-def test_cpu_config_forward_with_bf16_autocast():
-    cfg = PolicyConfig.cpu()
+@pytest.mark.parametrize("autocast", ["auto", "bfloat16"])
+def test_cpu_config_forward_with_bf16_autocast(autocast):
+    cfg = PolicyConfig.cpu(autocast=autocast)
     assert (cfg.voxel_size, cfg.patch_size, cfg.num_patches) == (32, 4, 512)
     assert (cfg.num_latents, cfg.latent_dim, cfg.depth, cfg.latent_heads, cfg.latent_dim_head) == (128, 128, 6, 4, 32)
-    assert cfg.language == "token_embedding" and cfg.autocast == "bfloat16"
+    assert cfg.language == "token_embedding" and PolicyConfig.cpu().autocast == "auto"
     module = VoxelPolicyModule(VoxelPolicy(cfg))
     td = make_batch(batch=2, n=2048, voxel_size=32)
     _check_outputs(module(td), 2, 32, cfg.head_hidden)
+
+
+def test_auto_autocast_follows_the_device(monkeypatch):
+    from imanip.models import autocast as ac
+
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(ac, "cpu_has_native_bf16", lambda: False)
+    assert ac.autocast_dtype("auto", cpu) is None
+    monkeypatch.setattr(ac, "cpu_has_native_bf16", lambda: True)
+    assert ac.autocast_dtype("auto", cpu) == torch.bfloat16
+    assert ac.autocast_dtype("bfloat16", cpu) == torch.bfloat16 and ac.autocast_dtype(None, cpu) is None
 
 
 def test_paper_config_structure():

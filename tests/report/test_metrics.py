@@ -48,3 +48,20 @@ def test_bad_matrices_are_refused():
         compute_metrics([{"new": ["a"], "learned": ["a"], "success": {"a": 56}}])
     with pytest.raises(ValueError, match="no success rate"):
         compute_metrics([{"new": ["a"], "learned": ["a"], "success": {}}])
+
+
+def test_wilson_intervals_stay_inside_zero_one_and_shrink_with_episodes():
+    import pytest
+
+    from imanip.report.intervals import episodes_of, wilson_interval
+
+    lo, hi = wilson_interval(0.0, 10)
+    assert lo == 0.0 and 0.25 < hi < 0.32  # 0/10 still allows about 28 %
+    lo, hi = wilson_interval(1.0, 25)
+    assert hi == 1.0 and 0.85 < lo < 0.88
+    lo, hi = wilson_interval(0.4, 25)
+    assert lo == pytest.approx(0.234, abs=0.002) and hi == pytest.approx(0.593, abs=0.002)
+    assert wilson_interval(0.4, 100)[1] - wilson_interval(0.4, 100)[0] < hi - lo
+    assert episodes_of({"config": {"episodes": 10}}) == 10 and episodes_of({}) is None
+    with pytest.raises(ValueError, match="episodes"):
+        wilson_interval(0.5, 0)

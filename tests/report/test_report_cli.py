@@ -23,7 +23,7 @@ def test_report_recomputes_metrics_of_a_hand_written_run(tmp_path):
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
     assert abs(doc["metrics"]["avg_all"] - (2 / 3 + 0.5) / 2) < 1e-9
-    md = _cli("report", str(run)).stdout
+    md = _cli("report", str(run), "--write").stdout
     assert "| **Old** | - | 50.0 | 36.7 |" in md and "| a | 80.0 | 40.0 | 20.0 | 60.0 |" in md
     assert (run / "report.md").is_file() and (run / "plots" / "success_matrix.png").is_file()
 
@@ -44,6 +44,16 @@ def test_report_names_what_is_wrong(tmp_path):
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "results.json").write_text(json.dumps({"scenario": "B1-1N1", "stages": []}))
     out = _cli("report", str(tmp_path / "bad"))
-    assert out.returncode == 1 and "missing keys ['skills']" in out.stderr
+    assert out.returncode == 1 and "missing key(s) ['skills']" in out.stderr
     out = _cli("report", str(tmp_path / "nothing"))
     assert out.returncode == 1 and "no results.json" in out.stderr
+
+
+def test_report_says_what_it_writes_and_refuses_one_run_twice(tmp_path):
+    run = _write(tmp_path / "r", "imanip", 0)
+    out = _cli("report", str(run))
+    assert out.returncode == 0 and not (run / "report.md").exists(), "report wrote without --write"
+    out = _cli("report", str(run), "--write")
+    assert out.returncode == 0 and "wrote" in out.stderr and (run / "report.md").is_file()
+    out = _cli("report", str(run), str(run / "results.json"))
+    assert out.returncode == 1 and "same run" in out.stderr

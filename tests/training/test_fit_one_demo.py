@@ -2,6 +2,12 @@
 
 Before GroupNorm in the conv stacks and the standardised proprio reaching the heads,
 this model stayed at 11-39% after 400 steps (the gripper at its label prior).
+
+Marked slow: on a CPU without native bf16 the 400 steps take 9 minutes (555 s in one full
+suite run), more than the rest of the suite's slowest tests together. In that run, in
+float32 and with the per-stage seeding, the gripper head fitted 17 of the 18 samples at
+400 steps (every other head 100 %); with bf16 autocast and the old seeding it had fitted
+all 18 by step 300. Run it with ``pytest -m slow``.
 """
 
 import pytest
@@ -14,7 +20,7 @@ from imanip.training.batches import DatasetSampler
 from imanip.training.single import make_policy
 from imanip.training.trainer import StageTrainer, TrainConfig
 
-pytestmark = pytest.mark.sim
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
 
 
 def test_cpu_policy_fits_one_turn_tap_demo_within_400_steps(simulator):

@@ -17,9 +17,9 @@ def test_resume_mid_stage_reaches_the_same_weights(tmp_path):
     full = _trainer(tmp_path, name="full.pt")
     full.fit(resume=False)
     part = _trainer(tmp_path, name="part.pt")
-    part.fit(resume=False, stop_after=3)  # "killed" after 3 steps (checkpoint at step 2)
+    part.fit(resume=False, stop_after=3)  # "killed" after 3 steps (6 steps: a checkpoint every step)
     resumed = _trainer(tmp_path, name="part.pt")
-    assert resumed.try_resume() and resumed.step == 2
+    assert resumed.try_resume() and resumed.step == 3
     resumed.fit(resume=False)
     a = full.module.policy.state_dict()
     b = resumed.module.policy.state_dict()
@@ -68,3 +68,25 @@ def test_keyframe_balance_evens_out_skills_and_keyframe_indices():
     assert (uniform["skill_id"] == 0).double().mean() > 0.85
     with pytest.raises(ValueError, match="balance"):
         DatasetSampler([skewed], balance="episode")
+
+
+def test_keyframe_share_puts_that_share_of_each_group_on_keyframe_observations():
+    import pytest
+
+    ds = _synthetic_dataset(n=40, skill="a")
+    ds.data["keyframe_idx"] = torch.tensor([0] * 30 + [1] * 8 + [2] * 2)
+    # Group 0: 2 keyframe observations of 30; group 1: 1 of 8; group 2: only keyframe observations.
+    at_key = torch.zeros(40, dtype=torch.bool)
+    at_key[[0, 15, 30, 38, 39]] = True
+    ds.data["is_keyframe_obs"] = at_key
+    batch, _ = DatasetSampler([ds], seed=0, keyframe_share=0.5).draw(9000)
+    kf, hit = batch["keyframe_idx"], batch["is_keyframe_obs"].bool()
+    for group, expected in ((0, 0.5), (1, 0.5), (2, 1.0)):
+        assert hit[kf == group].double().mean().item() == pytest.approx(expected, abs=0.04)
+    # The groups themselves stay equally drawn.
+    assert torch.allclose(torch.bincount(kf, minlength=3).double() / 9000,
+                          torch.full((3,), 1 / 3, dtype=torch.float64), atol=0.03)
+    with pytest.raises(ValueError, match="keyframe_share"):
+        DatasetSampler([ds], keyframe_share=1.5)
+    with pytest.raises(ValueError, match="keyframe_share"):
+        DatasetSampler([ds], balance="uniform", keyframe_share=0.5)

@@ -13,16 +13,22 @@ the same memory and results.
 
 Run folder::
 
-    run.pt            completed stages, the model, EWC state, results so far (atomic)
-    memory/           the replay memory after the last completed stage
+    run.pt, run.json  completed stages, the model, EWC state, results so far (data only,
+                      atomic; run.json describes it and holds its checksum)
+    memory_<k>/       the replay memory after k completed stages (the one run.pt names)
     stage_<i>/trainer.pt   the resumable state of the stage in progress
     results.json      scenario, method, per-stage success and accounting, metrics
+    .lock             held while a process works in the folder
+
+Each stage's randomness (growth of prompts and W_Q/W_K, dropout, sampling, augmentation)
+is derived from the run seed and the stage index, never from what ran before in the
+process, so a run killed at any moment and resumed ends with the weights and results of
+an uninterrupted one.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -34,8 +40,9 @@ import torch
 from .. import distributed as dist_utils
 from ..data.memory import MixedSampler, ReplayMemory
 from ..training.batches import DatasetSampler, to_policy_batch
-from ..training.checkpoint import atomic_save, build_policy, policy_state
-from ..training.trainer import StageTrainer, TrainConfig
+from ..files import DataFileError, atomic_write_text, folder_lock, load_tensors, save_described
+from ..training.checkpoint import build_policy, policy_state
+from ..training.trainer import StageTrainer, TrainConfig, seed_everything
 from .hooks import before_stage, count_parameters, make_teacher
 from .methods import Method
 from .metrics import compute_metrics
@@ -59,10 +66,9 @@ class LearnerConfig:
     memory_capacity: int = 100_000
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def stage_seed(seed: int, stage: int) -> int:
+    """The seed of everything random in one stage of a run."""
+    return int(seed) * 1000 + int(stage)
 
 
 class ContinualLearner:
@@ -104,7 +110,7 @@ class ContinualLearner:
     def _stage_config(self, stage) -> TrainConfig:
         c = self.config.train
         steps = self.config.base_steps if (stage.index == 0 and self.config.base_steps is not None) else c.steps
-        return replace(c, steps=steps, seed=self.config.seed * 1000 + stage.index)
+        return replace(c, steps=steps, seed=stage_seed(self.config.seed, stage.index))
 
     def _sampler(self, stage, memory: ReplayMemory, seed: int):
         skills = stage.learned if self.method.joint else stage.new
@@ -143,7 +149,7 @@ class ContinualLearner:
         if not self.method.selector or self.method.joint:
             return
         selector = make_selector(self.method.selector, per_keyframe=self.method.per_keyframe,
-                                 seed=self.config.seed * 1000 + stage.index)
+                                 seed=stage_seed(self.config.seed, stage.index))
         for skill in stage.new:
             idx = selector.select(self.sample_stats(module, skill)) if dist_utils.is_main() else None
             idx = dist_utils.broadcast_object(idx)
@@ -155,13 +161,21 @@ class ContinualLearner:
     def _save_run(self, module, memory, ewc, results, completed: int) -> None:
         if not dist_utils.is_main():
             return
-        mem_dir = self.out / "memory"
-        memory.save(mem_dir)
-        atomic_save(
+        # The memory of k completed stages goes to its own folder, written before run.pt
+        # names it: a crash in between leaves run.pt pointing at the previous memory.
+        mem_name = f"memory_{completed}"
+        memory.save(self.out / mem_name)
+        method = asdict(self.method)
+        save_described(
             dict(completed=completed, policy=policy_state(module), ewc=ewc.state() if ewc else None,
-                 results=results, method=asdict(self.method), scenario=self.scenario.spec),
+                 results=results, method=method, scenario=self.scenario.spec, memory=mem_name),
             self.out / "run.pt",
+            dict(kind="imanip.run", completed=completed, method=method, scenario=self.scenario.spec,
+                 memory=mem_name, policy_config=policy_state(module)["config"], seed=self.config.seed),
         )
+        for old in self.out.glob("memory*"):
+            if old.is_dir() and old.name != mem_name:
+                shutil.rmtree(old, ignore_errors=True)
         self._write_results(results)
 
     def _results_doc(self, stages: list) -> dict:
@@ -182,12 +196,19 @@ class ContinualLearner:
     def run(self, resume: bool = False, stop_in_stage: Optional[tuple[int, int]] = None) -> dict:
         """Run every stage. ``stop_in_stage=(stage, steps)`` stops that stage after ``steps``
         training steps, as a crash would (for testing resumption)."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        # Only rank 0 writes; the lock keeps a second launch out of the folder.
+        if not dist_utils.is_main():
+            return self._run(resume, stop_in_stage)
+        with folder_lock(self.out):
+            return self._run(resume, stop_in_stage)
+
+    def _run(self, resume: bool, stop_in_stage: Optional[tuple[int, int]]) -> dict:
         from ..objectives.action_loss import KeyframeActionLoss
         from ..objectives.distillation import DistillationLoss
         from ..objectives.ewc import EWCPenalty, estimate_fisher
         from ..objectives.lwf import LwFLoss
 
-        self.out.mkdir(parents=True, exist_ok=True)
         run_file = self.out / "run.pt"
         completed, results = 0, []
         memory = ReplayMemory(self.config.memory_capacity, seed=self.config.seed)
@@ -196,19 +217,27 @@ class ContinualLearner:
         if run_file.exists():
             if not resume:
                 raise ValueError(f"{self.out} already holds a run: resume it (--resume) or choose another --out")
-            state = torch.load(run_file, map_location="cpu", weights_only=False)
+            state = load_tensors(run_file, "run checkpoint")
+            needed = ("completed", "policy", "results", "method", "scenario")
+            if not isinstance(state, dict) or any(k not in state for k in needed):
+                raise DataFileError(f"{run_file}: not a run checkpoint (needs {list(needed)})")
             if state["scenario"] != self.scenario.spec or state["method"]["name"] != self.method.name:
                 raise ValueError(
                     f"{run_file}: holds {state['method']['name']} on {state['scenario']}, "
                     f"not {self.method.name} on {self.scenario.spec}"
                 )
             completed, results = state["completed"], state["results"]
-            module = build_policy(state["policy"])
-            if (self.out / "memory").exists():
-                memory = ReplayMemory.load(self.out / "memory")
+            module = build_policy(state["policy"], str(run_file))
+            mem_dir = self.out / state.get("memory", "memory")
+            if mem_dir.exists():
+                memory = ReplayMemory.load(mem_dir)
+            elif len(state["results"]) and state["results"][-1].get("memory"):
+                raise DataFileError(f"{run_file}: names the replay memory {mem_dir.name}/, which is missing")
             if state.get("ewc"):
                 ewc = EWCPenalty(module, self.method.ewc_weight)
                 ewc.load(state["ewc"])
+            for t in range(completed):  # a crash after a stage's end can leave its trainer state
+                shutil.rmtree(self.out / f"stage_{t}", ignore_errors=True)
             self.log(f"resuming {self.method.name} on {self.scenario.spec}: {completed} stage(s) done")
         if module is None:
             module = self._new_policy()
@@ -219,6 +248,8 @@ class ContinualLearner:
 
         for stage in self.scenario.stages[completed:]:
             t0 = time.perf_counter()
+            # Growth draws new prompts and W_Q/W_K columns from the process-wide generator.
+            seed_everything(stage_seed(self.config.seed, stage.index))
             teacher = make_teacher(module) if (self.method.needs_teacher and stage.index > 0) else None
             before_stage(module, self.method, stage)
             if ewc is not None:
@@ -255,7 +286,7 @@ class ContinualLearner:
             module.eval()
             success = None
             if dist_utils.is_main():
-                success = {k: float(v) for k, v in self.evaluate(module, list(stage.learned)).items()}
+                success = {k: float(v) for k, v in self._evaluate(module, stage).items()}
             success = dist_utils.broadcast_object(success)
             record = dict(
                 new=list(stage.new), learned=list(stage.learned), success=success,
@@ -270,6 +301,54 @@ class ContinualLearner:
             if dist_utils.is_main():
                 shutil.rmtree(stage_dir, ignore_errors=True)
             self.log(f"stage {stage.index} done: " + ", ".join(f"{k} {v:.2f}" for k, v in success.items()))
+            self._log_stage(stage.index, results)
         if not dist_utils.is_main():
             return self._results_doc(results)
-        return self._write_results(results)
+        doc = self._write_results(results)
+        self._log_run(doc)
+        return doc
+
+    def _evaluate(self, module, stage):
+        """The evaluator on the stage's learned skills; one that takes ``stage``/``out``/``logger``
+        keywords (to film into the run, say) gets them."""
+        import inspect
+
+        try:
+            params = inspect.signature(self.evaluate).parameters
+        except (TypeError, ValueError):
+            params = {}
+        context = dict(stage=stage.index, out=self.out, logger=self.logger)
+        kwargs = {k: v for k, v in context.items() if k in params}
+        return self.evaluate(module, list(stage.learned), **kwargs)
+
+    # -- the logger -----------------------------------------------------------------------
+    def _log_stage(self, t: int, results: list) -> None:
+        """Per-skill success and Old/New/All after stage ``t``, at step ``t`` (the stage axis)."""
+        if self.logger is None or not dist_utils.is_main():
+            return
+        for skill, rate in results[-1]["success"].items():
+            self.logger.log_scalar(f"success/{skill}", float(rate), step=t)
+        metrics = compute_metrics(results)
+        for name in ("old", "new", "all"):
+            value = metrics[name][t]
+            if value is not None:
+                self.logger.log_scalar(f"continual/{name}", float(value), step=t)
+        self.logger.log_scalar("cost/trainable_params", float(results[-1]["trainable_params"]), step=t)
+        self.logger.log_scalar("cost/stage_seconds", float(results[-1]["seconds"]), step=t)
+
+    def _log_run(self, doc: dict) -> None:
+        """The run's summary metrics and its configuration, once it is complete."""
+        if self.logger is None or len(doc["stages"]) != len(self.scenario):
+            return
+        last = len(doc["stages"]) - 1
+        for key in ("base", "avg_old", "avg_new", "avg_all", "forgetting", "bwt", "fwt"):
+            value = doc["metrics"].get(key)
+            if isinstance(value, (int, float)):
+                self.logger.log_scalar(f"summary/{key}", float(value), step=last)
+        hparams = dict(scenario=self.scenario.spec, seed=self.config.seed, policy=self.config.policy,
+                       base_steps=self.config.base_steps, base_policy=self.config.base_policy or "",
+                       **{f"method.{k}": v for k, v in asdict(self.method).items() if k != "extra"},
+                       **{f"train.{k}": v for k, v in asdict(self.config.train).items()})
+        if hasattr(self.logger, "log_hparams"):
+            self.logger.log_hparams({k: (v if isinstance(v, (int, float, str, bool)) else str(v))
+                                     for k, v in hparams.items()})

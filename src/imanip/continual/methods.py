@@ -12,6 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Optional
 
+from ..data.selectors import SELECTORS
+from ..models.policy import PARAMETER_GROUPS
+
 FREEZE_POLICIES = {
     "none": (),
     "encoder": ("encoder",),
@@ -42,12 +45,32 @@ class Method:
     ewc_weight: float = 0.0
     extra: dict = field(default_factory=dict, compare=False)
 
+    def __post_init__(self):
+        # Checked when the method is made (or replace()d), not after a base stage has trained.
+        if self.selector is not None and self.selector not in SELECTORS:
+            raise ValueError(f"method {self.name}: unknown selector {self.selector!r}; "
+                             f"choose one of {sorted(SELECTORS)} or None")
+        self.freeze_groups()
+        if self.selector is not None and self.per_keyframe < 1:
+            raise ValueError(f"method {self.name}: per_keyframe must be >= 1 with replay, got {self.per_keyframe}")
+        if not 0.0 <= self.memory_fraction <= 1.0:
+            raise ValueError(f"method {self.name}: memory_fraction must lie in [0, 1], got {self.memory_fraction}")
+        if self.prompt_length is not None and self.prompt_length < 1:
+            raise ValueError(f"method {self.name}: prompt_length must be >= 1 or None, got {self.prompt_length}")
+        for key in ("extend_dim", "distill_weight", "lwf_weight", "ewc_weight"):
+            if getattr(self, key) < 0:
+                raise ValueError(f"method {self.name}: {key} must be >= 0, got {getattr(self, key)}")
+
     def freeze_groups(self) -> tuple[str, ...]:
         if isinstance(self.freeze, str):
             if self.freeze not in FREEZE_POLICIES:
                 raise ValueError(f"method {self.name}: unknown freezing policy {self.freeze!r}; "
                                  f"choose one of {sorted(FREEZE_POLICIES)} or a tuple of group names")
             return FREEZE_POLICIES[self.freeze]
+        unknown = [g for g in self.freeze if g not in PARAMETER_GROUPS]
+        if unknown:
+            raise ValueError(f"method {self.name}: unknown parameter group(s) {unknown} in freeze; "
+                             f"the groups are {list(PARAMETER_GROUPS)}")
         return tuple(self.freeze)
 
     @property

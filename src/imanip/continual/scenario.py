@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Iterable, Optional, Sequence
 
 _SPEC = re.compile(r"^B(\d+)-(\d+)N(\d+)$")
 
@@ -29,8 +29,9 @@ class Scenario:
     per_step: int
 
     @classmethod
-    def parse(cls, spec: str, skills: Sequence[str]) -> "Scenario":
-        """``Scenario.parse("B5-5N1", suite.skills)``; impossible specs are refused with the reason."""
+    def parse(cls, spec: str, skills: Sequence[str], known: Optional[Iterable[str]] = None) -> "Scenario":
+        """``Scenario.parse("B5-5N1", suite.skills)``; impossible specs are refused with the
+        reason, and with ``known`` (the suite's skill names) so are skills it lacks."""
         m = _SPEC.match(spec.strip())
         if not m:
             raise ValueError(f"scenario {spec!r}: expected the form Bn-kNm, e.g. B5-5N1")
@@ -40,6 +41,11 @@ class Scenario:
             raise ValueError(f"scenario {spec!r}: needs at least one base skill")
         if k > 0 and mm < 1:
             raise ValueError(f"scenario {spec!r}: each step needs at least one new skill")
+        if known is not None:
+            known = set(known)
+            unknown = [s for s in skills if s not in known]
+            if unknown:
+                raise ValueError(f"scenario {spec!r}: unknown skill(s) {unknown}; known: {sorted(known)}")
         dupes = sorted({s for s in skills if skills.count(s) > 1})
         if dupes:
             raise ValueError(f"scenario {spec!r}: skills listed twice: {dupes}")

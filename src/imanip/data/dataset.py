@@ -1,10 +1,14 @@
-"""A skill's keyframe samples on disk: a TensorDict replay buffer on memory-mapped storage.
+"""A skill's keyframe samples on disk: memory-mapped columns and a JSON description.
 
 Layout of a dataset folder::
 
     meta.json    skill, env id, seeds, per-episode instructions and keyframes, camera,
-                 scene bounds, voxel size of ``action/trans_idx``, library versions
-    buffer/      ``TensorDictReplayBuffer.dumps`` of a ``LazyMemmapStorage``
+                 scene bounds, voxel size of ``action/trans_idx``, sample count, versions
+    columns/     one ``.npy`` per key (:mod:`imanip.data.columns`), memory-mapped on load
+
+Nothing on the load path unpickles: TorchRL's ``ReplayBuffer.loads`` did (its
+``prefetch.pkl`` and memmap metadata), so datasets written in that layout (a ``buffer/``
+folder) are refused with a message to re-record them.
 
 Strings do not survive memory-mapped storage, so each sample carries its ``episode``
 and the instruction lives in ``meta.json`` (``instructions[episode]``);
@@ -14,19 +18,21 @@ simulator nor a renderer.
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
-from typing import Optional
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+
+from ..files import DataFileError, atomic_folder, atomic_write_json, read_json
+from .columns import read_columns, write_columns
 
 META = "meta.json"
-BUFFER = "buffer"
+COLUMNS = "columns"
+#: the layout before columns/ (TorchRL's replay-buffer dump), refused on load
+LEGACY_BUFFER = "buffer"
+#: what a dataset folder holds; ``save(overwrite=True)`` replaces only these
+ENTRIES = (META, COLUMNS, LEGACY_BUFFER)
 REQUIRED_KEYS = [
     ("obs", "rgb"),
     ("obs", "depth"),
@@ -54,7 +60,7 @@ def _versions() -> dict:
 class KeyframeDataset:
     """Keyframe samples of one skill, with their metadata."""
 
-    def __init__(self, data: TensorDict, meta: dict, buffer: Optional[TensorDictReplayBuffer] = None):
+    def __init__(self, data: TensorDict, meta: dict):
         missing = [k for k in REQUIRED_KEYS if k not in data.keys(include_nested=True)]
         if missing:
             raise ValueError(f"KeyframeDataset: samples lack keys {missing}")
@@ -62,7 +68,6 @@ class KeyframeDataset:
             raise ValueError("KeyframeDataset: meta needs 'skill' and 'instructions'")
         self.data = data
         self.meta = meta
-        self.buffer = buffer
 
     @property
     def skill(self) -> str:
@@ -75,27 +80,37 @@ class KeyframeDataset:
         table = self.meta["instructions"]
         return [table[int(e)] for e in episodes.reshape(-1)]
 
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write atomically: a half-written dataset is never left under ``path``."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-        try:
-            storage = LazyMemmapStorage(len(self), scratch_dir=str(tmp / "scratch"))
-            rb = TensorDictReplayBuffer(storage=storage, batch_size=1)
-            rb.extend(self.data.exclude("index") if "index" in self.data.keys() else self.data)
-            rb.dumps(str(tmp / BUFFER))
-            shutil.rmtree(tmp / "scratch", ignore_errors=True)
+    def save(self, path: str | os.PathLike, overwrite: bool = False) -> Path:
+        """Write atomically: a half-written dataset is never left under ``path``.
+
+        An existing dataset at ``path`` is replaced only with ``overwrite``; a folder holding
+        anything else is never touched.
+        """
+        path = self.check_target(path, overwrite)
+        with atomic_folder(path) as tmp:
+            data = self.data.exclude("index") if "index" in self.data.keys() else self.data
+            write_columns(data, tmp / COLUMNS)
             meta = dict(self.meta)
             meta.setdefault("versions", _versions())
             meta["samples"] = len(self)
-            (tmp / META).write_text(json.dumps(meta, indent=1))
-            if path.exists():
-                shutil.rmtree(path)
-            os.replace(tmp, path)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+            atomic_write_json(tmp / META, meta)
+        return path
+
+    @staticmethod
+    def check_target(path: str | os.PathLike, overwrite: bool = False) -> Path:
+        """``path`` if a dataset may be written there: new, empty, or (with ``overwrite``)
+        holding a dataset and nothing else."""
+        path = Path(path)
+        if path.exists():
+            if not path.is_dir():
+                raise FileExistsError(f"{path}: exists and is not a folder")
+            present = sorted(p.name for p in path.iterdir())
+            foreign = [n for n in present if n not in ENTRIES]
+            if foreign:
+                raise FileExistsError(f"{path}: holds files that are not a dataset's ({', '.join(foreign[:5])}); "
+                                      "choose an empty folder")
+            if present and not overwrite:
+                raise FileExistsError(f"{path}: already holds a dataset; pass --overwrite to replace it")
         return path
 
     @classmethod
@@ -104,19 +119,27 @@ class KeyframeDataset:
         meta_file = path / META
         if not meta_file.is_file():
             raise FileNotFoundError(f"{path}: not a keyframe dataset (no {META})")
-        try:
-            meta = json.loads(meta_file.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{meta_file}: invalid JSON ({exc})") from exc
-        if "samples" not in meta:
-            raise ValueError(f"{meta_file}: missing key 'samples'")
-        storage = LazyMemmapStorage(int(meta["samples"]))
-        rb = TensorDictReplayBuffer(storage=storage, batch_size=1)
-        rb.loads(str(path / BUFFER))
-        data = rb[:]
-        if data.shape[0] != meta["samples"]:
-            raise ValueError(f"{path}: meta.json says {meta['samples']} samples, the buffer holds {data.shape[0]}")
-        return cls(data, meta, rb)
+        meta = read_json(meta_file, "dataset description", required=("skill", "instructions", "samples", "bounds"))
+        bounds = meta["bounds"]
+        if not (isinstance(bounds, list) and len(bounds) == 6 and all(isinstance(b, (int, float)) for b in bounds)):
+            raise DataFileError(f"{meta_file}: 'bounds' must be 6 numbers (x0 y0 z0 x1 y1 z1), got {bounds!r}")
+        if not isinstance(meta["samples"], int) or meta["samples"] < 0:
+            raise DataFileError(f"{meta_file}: 'samples' must be a count, got {meta['samples']!r}")
+        if not (path / COLUMNS).is_dir():
+            if (path / LEGACY_BUFFER).is_dir():
+                raise DataFileError(
+                    f"{path}: recorded by an older imanip as a TorchRL buffer dump, whose loader unpickles "
+                    f"(it can run code); re-record it with 'imanip record'"
+                )
+            raise DataFileError(f"{path}: no {COLUMNS}/ folder beside {META}")
+        data = read_columns(path / COLUMNS, rows=int(meta["samples"]), required=REQUIRED_KEYS)
+        if len(meta["instructions"]) == 0:
+            raise DataFileError(f"{meta_file}: 'instructions' is empty")
+        episodes = data.get("episode")
+        if len(data) and int(episodes.max()) >= len(meta["instructions"]):
+            raise DataFileError(f"{meta_file}: samples reach episode {int(episodes.max())}, "
+                                f"'instructions' lists {len(meta['instructions'])}")
+        return cls(data, meta)
 
     def take(self, rows: torch.Tensor, **meta) -> "KeyframeDataset":
         """These rows (indices or a bool mask) as an in-memory dataset; ``meta`` updates its metadata."""

@@ -8,9 +8,7 @@ memory saves and loads with the run (``save(dir)`` / ``load(dir)``).
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -18,7 +16,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from ..files import DataFileError, atomic_folder, atomic_write_json, read_json
 from .balanced_sampler import KeyframeBalancedSampler
+from .columns import read_columns, write_columns
 
 STATE = "memory.json"
 ROWS = "rows"
@@ -71,23 +71,18 @@ class ReplayMemory:
         return rows.exclude("instruction_id"), texts
 
     def save(self, path: str | os.PathLike) -> None:
+        """Write to a unique temporary folder beside ``path``, then swap it in."""
         path = Path(path)
-        tmp = path.with_name(f".{path.name}.tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        if len(self):
-            # Only the filled rows: the storage is allocated at full capacity, and dumping it
-            # whole writes gigabytes of empty frames.
-            rows = self.buffer[: len(self)]
-            rows = rows.exclude("index") if "index" in rows.keys() else rows
-            rows.memmap(str(tmp / ROWS))
-        (tmp / STATE).write_text(
-            json.dumps(dict(capacity=self.capacity, seed=self.seed, size=len(self), instructions=self.instructions,
-                            skills={str(k): v for k, v in self.skills.items()},
-                            sampler=self.sampler.state_dict()["generator"].tolist()))
-        )
-        shutil.rmtree(path, ignore_errors=True)
-        os.replace(tmp, path)
+        with atomic_folder(path) as tmp:
+            if len(self):
+                # Only the filled rows: the storage is allocated at full capacity.
+                rows = self.buffer[: len(self)]
+                rows = rows.exclude("index") if "index" in rows.keys() else rows
+                write_columns(rows, tmp / ROWS)
+            atomic_write_json(tmp / STATE, dict(
+                capacity=self.capacity, seed=self.seed, size=len(self), instructions=self.instructions,
+                skills={str(k): v for k, v in self.skills.items()},
+                sampler=self.sampler.state_dict()["generator"].tolist()))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ReplayMemory":
@@ -95,19 +90,19 @@ class ReplayMemory:
         state_file = path / STATE
         if not state_file.is_file():
             raise FileNotFoundError(f"{path}: not a replay memory (no {STATE})")
-        state = json.loads(state_file.read_text())
+        state = read_json(state_file, "replay memory state",
+                          required=("capacity", "seed", "size", "instructions", "skills", "sampler"))
         mem = cls(state["capacity"], state["seed"])
         if state["size"]:
             rows_dir = path / ROWS
             if not rows_dir.is_dir():
-                raise FileNotFoundError(f"{path}: memory.json says {state['size']} exemplars but {ROWS}/ is missing")
-            mem.buffer.extend(TensorDict.load_memmap(str(rows_dir)).to_tensordict())
+                raise DataFileError(f"{path}: {STATE} says {state['size']} exemplars but {ROWS}/ is missing")
+            mem.buffer.extend(read_columns(rows_dir, rows=int(state["size"]),
+                                           required=("skill_id", "instruction_id", "keyframe_idx")).to_tensordict())
         mem.instructions = list(state["instructions"])
         mem.skills = {int(k): v for k, v in state["skills"].items()}
         mem.sampler.generator.set_state(torch.tensor(state["sampler"], dtype=torch.uint8))
         mem.sampler._cached_len = -1
-        if len(mem) != state["size"]:
-            raise ValueError(f"{path}: memory.json says {state['size']} exemplars, the buffer holds {len(mem)}")
         return mem
 
 

@@ -139,6 +139,8 @@ class ManiSkillEnv(EnvBase):
         self.sim_backend = default_sim_backend() if sim_backend == "auto" else sim_backend
         kwargs = dict(task_kwargs or {})
         kwargs.setdefault("sensor_configs", camera.maniskill_config())
+        # Asking for the CUDA renderer on a machine without CUDA only earns a warning per env.
+        kwargs.setdefault("render_backend", "gpu" if torch.cuda.is_available() else "cpu")
         try:
             self._gym = gym.make(
                 task,
@@ -301,6 +303,9 @@ class ManiSkillEnv(EnvBase):
                 f"ManiSkillEnv.step: 'action' must have shape {tuple(self.action_spec.shape)}, got {tuple(action.shape)}"
             )
         action = _np(action).astype(np.float64).reshape(-1)
+        if not np.isfinite(action).all():
+            # NaN reaching the motion planner aborts the process (SIGABRT), not the episode.
+            raise ValueError(f"ManiSkillEnv.step: 'action' holds NaN or infinite values: {action.tolist()}")
         state = None
         if self.action_mode == "keyframe":
             result = self.executor.move_to(

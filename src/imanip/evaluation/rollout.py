@@ -49,15 +49,22 @@ def policy_action(module, obs: TensorDict) -> torch.Tensor:
     ).unsqueeze(0)
     batch = to_policy_batch(sample, [obs.get("instruction")], cfg.scene_bounds, cfg.voxel_size)
     out = module(batch)
-    return as_env_action(decode_action(out, cfg.scene_bounds, cfg.rotation_resolution))[0]
+    action = as_env_action(decode_action(out, cfg.scene_bounds, cfg.rotation_resolution))[0]
+    if not bool(torch.isfinite(action).all()):
+        raise ValueError(f"the policy predicted a non-finite keyframe {action.tolist()}: its weights are corrupted "
+                         "or training diverged")
+    return action
 
 
 def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: int, video_dir=None, progress=None,
-                  executor_kwargs=None):
-    """Episodes ``indices`` of one skill: [(index, success, keyframes, failure reason, seconds)]."""
+                  executor_kwargs=None, videos: Optional[int] = None, video_every: int = 2):
+    """Episodes ``indices`` of one skill: [(index, success, keyframes, failure reason, seconds,
+    video path or "")]. With ``video_dir``, episodes with index < ``videos`` (all when None)
+    are filmed at the control rate (every ``video_every`` control steps)."""
     import imanip_envs
 
     from ..envs.maniskill_env import ManiSkillEnv
+    from .video import RolloutRecorder
 
     cls = imanip_envs.SKILLS[skill]
     env = ManiSkillEnv(imanip_envs.env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes,
@@ -67,7 +74,10 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
     try:
         for i in indices:
             td = env.reset(TensorDict({"seed": torch.tensor(seed_base + i), "variation": torch.tensor(i % count)}, []))
-            frames = [td["rgb"]]
+            recorder = None
+            if video_dir and (videos is None or i < videos):
+                recorder = RolloutRecorder(env, str(td.get("instruction")), max_keyframes, video_every).attach()
+                recorder.snapshot(td["rgb"])
             n, repeats, previous, stuck = 0, 0, None, False
             t0 = time.perf_counter()
             while not td["done"].item():
@@ -78,8 +88,9 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
                     stuck = True
                     break
                 td = env.step(td.set("action", action))["next"]
-                frames.append(td["rgb"])
                 n += 1
+                if recorder is not None:
+                    recorder.keyframe = n
             ok = bool(td["success"].item())
             if ok:
                 reason = ""
@@ -87,9 +98,12 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
                 reason = "stuck"
             else:
                 reason = "unreachable" if not td["reached"].item() else "not solved"
-            out.append((i, ok, n, reason, round(time.perf_counter() - t0, 3)))
-            if video_dir:
-                _save_video(frames, Path(video_dir) / f"{skill}_ep{i:03d}_{'ok' if ok else 'fail'}.mp4")
+            seconds = round(time.perf_counter() - t0, 3)
+            video = ""
+            if recorder is not None:
+                name = f"{skill}_ep{i:03d}_{'ok' if ok else 'fail'}.mp4"
+                video = str(recorder.finish(ok, reason, Path(video_dir) / name))
+            out.append((i, ok, n, reason, seconds, video))
             if progress is not None:
                 progress(skill, len(out), sum(o[1] for o in out))
     finally:
@@ -129,8 +143,13 @@ def evaluate_skills(
     progress: Optional[Callable[[str, int, int], None]] = None,
     workers: Optional[int] = None,
     executor_kwargs: Optional[dict] = None,
+    videos: Optional[int] = None,
 ) -> dict:
     """Success per skill: ``{skill: {"success": rate, "successes": k, "episodes": n, ...}}``.
+
+    ``video_dir``: film the first ``videos`` episodes of each skill (all when None) at the
+    control rate, captioned (:mod:`imanip.evaluation.video`); their paths are listed under
+    ``"videos"``.
 
     With ``workers > 1`` the episodes are spread over processes (each loads the policy
     and builds its own environments); the seeds fix the scenes. RRT-Connect draws from
@@ -152,7 +171,7 @@ def evaluate_skills(
     if workers <= 1 or video_dir:
         for skill in skills:
             per_skill[skill] = _run_episodes(module, skill, range(episodes), max_keyframes, seed_base, video_dir, progress,
-                                             executor_kwargs)
+                                             executor_kwargs, videos)
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -173,7 +192,7 @@ def evaluate_skills(
     for skill, rows in per_skill.items():
         rows.sort()
         failures: dict = {}
-        for _, ok, _, reason, _ in rows:
+        for _, ok, _, reason, _, _ in rows:
             if not ok:
                 failures[reason] = failures.get(reason, 0) + 1
         successes = sum(r[1] for r in rows)
@@ -182,14 +201,7 @@ def evaluate_skills(
             keyframes_mean=sum(r[2] for r in rows) / len(rows), failures=failures,
             seconds_per_episode=round(sum(r[4] for r in rows) / len(rows), 3),
             per_episode=[bool(r[1]) for r in rows],
+            videos=[r[5] for r in rows if r[5]],
         )
     results["_seconds"] = round(time.perf_counter() - t0, 2)
     return results
-
-
-def _save_video(frames, path: Path) -> None:
-    import imageio
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    images = [f.permute(1, 2, 0).numpy() for f in frames]
-    imageio.mimsave(str(path), images, fps=2)

@@ -10,7 +10,7 @@ heads); they differ only in sizes and in the language encoder.
   ``im_channels * 2``); 512 is the width of the CLIP tokens they are projected from.
 * :meth:`PolicyConfig.cpu` - the size that trains on two CPU cores: a 32^3 grid, 4^3
   patches (512 tokens), 128 x 128 latents, depth 6, 4 x 32 latent heads, the offline
-  token-embedding language encoder, bf16 autocast.
+  token-embedding language encoder, bf16 autocast where the device computes bf16 natively (``autocast="auto"``).
 
 Four choices differ from PerAct in both sizes, each for a reason measured on the ``cpu``
 size (docs/results.md, ``benchmarks/learning.py``; the ``paper`` size could not be trained
@@ -31,7 +31,8 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 LANGUAGE_ENCODERS = ("token_embedding", "sentence_transformer", "clip")
-AUTOCAST_DTYPES = (None, "bfloat16", "float16")
+#: ``"auto"``: bf16 where the device computes it natively, full precision elsewhere
+AUTOCAST_DTYPES = (None, "auto", "bfloat16", "float16")
 
 # The environment's default workspace (imanip.envs.SceneBounds): a 0.64 m box over the
 # ManiSkill table top, so a 32^3 grid has 2 cm voxels.
@@ -97,7 +98,7 @@ class PolicyConfig:
     prompt_length: int = 16
     extension_dim: int = 8
     # numerics
-    autocast: Optional[str] = "bfloat16"
+    autocast: Optional[str] = "auto"
     # 3D convolutions on channels-last tensors run ~1.5x faster with oneDNN (CPU) and
     # cuDNN; the layout changes no value.
     channels_last: bool = True

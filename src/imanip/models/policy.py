@@ -32,6 +32,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 
+from .autocast import autocast_dtype
 from .config import PolicyConfig
 from .decoder import ActionDecoder
 from .language import (
@@ -49,7 +50,6 @@ from .voxelizer import NUM_VOXEL_CHANNELS, Voxelizer
 PARAMETER_GROUPS = ("encoder", "perceiver", "perceiver_extensions", "prompts", "prompts_old", "decoder")
 OUTPUT_KEYS = ("trans", "rot", "grip", "collision", "features")
 
-_DTYPES = {"bfloat16": torch.bfloat16, "float16": torch.float16}
 
 
 def build_language_encoder(cfg: PolicyConfig) -> LanguageEncoder:
@@ -231,7 +231,7 @@ class VoxelPolicy(nn.Module):
 
     # -- forward ------------------------------------------------------------------------
     def _autocast(self, device: torch.device):
-        dtype = _DTYPES.get(self.config.autocast) if self.config.autocast else None
+        dtype = autocast_dtype(self.config.autocast, device)
         if dtype is None:
             return contextlib.nullcontext()
         return torch.autocast(device_type=device.type, dtype=dtype)

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from ..continual.metrics import compute_metrics
+from ..files import DataFileError, read_json
 
 REQUIRED = ("scenario", "skills", "stages")
 
@@ -18,17 +18,21 @@ def load_run(path: str | Path) -> dict:
     file = path / "results.json" if path.is_dir() else path
     if not file.is_file():
         raise FileNotFoundError(f"{path}: no results.json")
-    try:
-        doc = json.loads(file.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{file}: invalid JSON ({exc})") from exc
-    missing = [k for k in REQUIRED if k not in doc]
-    if missing:
-        raise ValueError(f"{file}: missing keys {missing} (a run needs {list(REQUIRED)})")
+    doc = read_json(file, "results file", required=REQUIRED)
+    if not isinstance(doc["stages"], list) or not isinstance(doc["skills"], list):
+        raise DataFileError(f"{file}: 'stages' and 'skills' must be lists")
     for t, st in enumerate(doc["stages"]):
+        if not isinstance(st, dict):
+            raise DataFileError(f"{file}: stage {t} is a {type(st).__name__}, expected an object")
         for key in ("new", "learned", "success"):
             if key not in st:
-                raise ValueError(f"{file}: stage {t} lacks {key!r}")
+                raise DataFileError(f"{file}: stage {t} lacks {key!r}")
+        success = st["success"]
+        if not isinstance(success, dict):
+            raise DataFileError(f"{file}: stage {t} 'success' must map skill -> rate, got {success!r}")
+        for skill, rate in success.items():
+            if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0.0 <= rate <= 1.0:
+                raise DataFileError(f"{file}: stage {t} success[{skill!r}] must be a rate in [0, 1], got {rate!r}")
     doc.setdefault("method", "?")
     doc.setdefault("seed", 0)
     try:

@@ -2,20 +2,31 @@
 
 from __future__ import annotations
 
+from .intervals import episodes_of, wilson_interval
+
 
 def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.1f}"
 
 
-def success_table(doc: dict) -> str:
+def _rate(x, episodes) -> str:
+    """A success rate in percent with its 95 % Wilson interval when the episodes are known."""
+    if x is None or not episodes:
+        return _pct(x)
+    lo, hi = wilson_interval(float(x), episodes)
+    return f"{100 * x:.1f} ({100 * lo:.0f}-{100 * hi:.0f})"
+
+
+def success_table(doc: dict, intervals: bool = True) -> str:
     stages = doc["stages"]
     m = doc["metrics"]
+    n = episodes_of(doc) if intervals else None
     head = ["skill", "Base"] + [f"Step {t}" for t in range(1, len(stages))] + ["Forgetting"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for skill in doc["skills"]:
         row = [skill]
         for st in stages:
-            row.append(_pct(st["success"].get(skill)) if skill in st["learned"] else "")
+            row.append(_rate(st["success"].get(skill), n) if skill in st["learned"] else "")
         row.append(_pct(m["forgetting_per_skill"].get(skill)))
         lines.append("| " + " | ".join(row) + " |")
     for name in ("old", "new", "all"):
@@ -27,11 +38,14 @@ def success_table(doc: dict) -> str:
 def markdown_report(doc: dict) -> str:
     m = doc["metrics"]
     stages = doc["stages"]
+    n = episodes_of(doc)
+    counts = (f" Each rate is over {n} closed-loop episodes per skill, with its 95 % Wilson interval in "
+              "parentheses." if n else " The episode count behind each rate is not recorded.")
     out = [
         f"# {doc.get('method', '?')} on {doc.get('scenario', '?')} (seed {doc.get('seed', '?')})",
         "",
         "Success rates in percent, per skill after each stage; Old = skills learned before the step, "
-        "New = the step's new skills, All = every learned skill.",
+        "New = the step's new skills, All = every learned skill." + counts,
         "",
         success_table(doc),
         "",

@@ -71,10 +71,16 @@ class DatasetSampler:
             a gripper toggle, so uniform batches under-train exactly the keyframes where
             the arm stands still: a policy that never learned "now open the gripper"
             repeats its last keyframe until the episode runs out.
+        keyframe_share: with ``balance="keyframe"``, the share of each keyframe group's
+            weight given to its keyframe observations (``is_keyframe_obs``: the frame where
+            the previous keyframe was reached, the state a closed-loop rollout stands in);
+            ``None`` (default) weighs every frame of a group equally. Demo augmentation
+            stores 3-6 frames per keyframe, so uniform groups train the states a rollout
+            visits only a fifth to a third of the time.
     """
 
     def __init__(self, datasets: Sequence, seed: int = 0, skill_ids: Optional[Sequence[int]] = None,
-                 balance: str = "keyframe"):
+                 balance: str = "keyframe", keyframe_share: Optional[float] = None):
         if not datasets:
             raise ValueError("DatasetSampler: needs at least one dataset")
         self.datasets = list(datasets)
@@ -87,6 +93,12 @@ class DatasetSampler:
         if balance not in BALANCES:
             raise ValueError(f"DatasetSampler: balance must be one of {BALANCES}, got {balance!r}")
         self.balance = balance
+        if keyframe_share is not None:
+            if balance != "keyframe":
+                raise ValueError("DatasetSampler: keyframe_share needs balance='keyframe'")
+            if not 0.0 < float(keyframe_share) < 1.0:
+                raise ValueError(f"DatasetSampler: keyframe_share must lie in (0, 1), got {keyframe_share!r}")
+        self.keyframe_share = None if keyframe_share is None else float(keyframe_share)
         self.weights = self._keyframe_weights() if balance == "keyframe" else None
         self.generator = torch.Generator().manual_seed(seed)
 
@@ -97,8 +109,25 @@ class DatasetSampler:
                 raise KeyError(f"DatasetSampler: {ds.skill} samples lack 'keyframe_idx' (needed by balance='keyframe')")
             kf = ds.data.get("keyframe_idx").reshape(-1).long()
             _, inverse, counts = torch.unique(kf, return_inverse=True, return_counts=True)
-            parts.append(1.0 / (counts[inverse].double() * len(counts)))
+            weight = 1.0 / (counts[inverse].double() * len(counts))
+            if self.keyframe_share is not None:
+                weight = self._share_keyframe_obs(ds, inverse, len(counts))
+            parts.append(weight)
         return torch.cat(parts) / len(self.datasets)
+
+    def _share_keyframe_obs(self, ds, group: torch.Tensor, n_groups: int) -> torch.Tensor:
+        """Per-sample weights summing to 1/n_groups per group, ``keyframe_share`` of it on
+        the group's keyframe observations (a group with only one kind keeps it all)."""
+        if "is_keyframe_obs" not in ds.data.keys():
+            raise KeyError(f"DatasetSampler: {ds.skill} samples lack 'is_keyframe_obs' (needed by keyframe_share)")
+        at_key = ds.data.get("is_keyframe_obs").reshape(-1).bool()
+        n_key = torch.zeros(n_groups, dtype=torch.float64).index_add_(0, group, at_key.double())
+        n_other = torch.bincount(group, minlength=n_groups).double() - n_key
+        share = torch.full((n_groups,), self.keyframe_share, dtype=torch.float64)
+        share = torch.where(n_other == 0, torch.ones_like(share), torch.where(n_key == 0, torch.zeros_like(share), share))
+        w_key = share / n_key.clamp(min=1)
+        w_other = (1 - share) / n_other.clamp(min=1)
+        return torch.where(at_key, w_key[group], w_other[group]) / n_groups
 
     def draw(self, batch_size: int) -> tuple[TensorDict, list[str]]:
         if self.weights is None:

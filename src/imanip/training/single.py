@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -42,8 +41,12 @@ def make_policy(config: str = "cpu", bounds=None, seed: int = 0, datasets=None, 
     return VoxelPolicyModule(policy)
 
 
+#: what ``train_policy`` writes into its ``out`` folder (all ``--overwrite`` deletes)
+TRAIN_OUTPUTS = ("policy.pt", "policy.json", "trainer.pt", "trainer.json", "train.json", "logs")
+
+
 def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, seed=0, resume=False, augment=True,
-                 balance="keyframe", warmup_steps=100, grad_clip=1.0) -> dict:
+                 balance="keyframe", warmup_steps=100, grad_clip=1.0, overwrite=False) -> dict:
     from torchrl.record.loggers.csv import CSVLogger
 
     from .. import distributed as dist_utils
@@ -57,7 +60,13 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
         if d.meta["bounds"] != bounds:
             raise ValueError(f"datasets disagree on scene bounds: {d.meta['bounds']} vs {bounds}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if dist_utils.is_main():
+        from ..files import claim_output
+
+        if resume and not (out / "trainer.pt").is_file():
+            raise FileNotFoundError(f"{out}: no trainer.pt to resume")
+        claim_output(out, TRAIN_OUTPUTS, overwrite=overwrite, command="imanip train", resumable=resume)
+    dist_utils.barrier()
     module = make_policy(config, bounds, seed, datasets=datasets)
     skills = list(dict.fromkeys(d.skill for d in datasets))
     cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, seed=seed, augment=augment, warmup_steps=warmup_steps,
@@ -66,12 +75,15 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
         module, [KeyframeActionLoss(module)], DatasetSampler(datasets, seed=seed, balance=balance), cfg,
         checkpoint=out / "trainer.pt", logger=CSVLogger("train", log_dir=str(out / "logs")),
     )
-    if not resume and trainer.checkpoint.exists():
-        raise ValueError(f"{trainer.checkpoint} exists: pass --resume to continue it, or choose another --out")
     t = time.perf_counter()
-    result = trainer.fit(resume=resume)
-    if dist_utils.is_main():
-        save_policy(module, out / "policy.pt", skills=skills, bounds=bounds)
+    from contextlib import nullcontext
+
+    from ..files import folder_lock
+
+    with folder_lock(out) if dist_utils.is_main() else nullcontext():
+        result = trainer.fit(resume=resume)
+        if dist_utils.is_main():
+            save_policy(module, out / "policy.pt", skills=skills, bounds=bounds)
     summary = dict(
         out=str(out), skills=skills, steps=result.steps, final_loss=round(result.final_loss, 4),
         steps_to_plateau=result.steps_to_plateau, seconds=round(time.perf_counter() - t, 1),
@@ -81,5 +93,7 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
         total_params=sum(p.numel() for p in module.parameters()),
     )
     if dist_utils.is_main():
-        (out / "train.json").write_text(json.dumps(summary, indent=1))
+        from ..files import atomic_write_json
+
+        atomic_write_json(out / "train.json", summary)
     return summary

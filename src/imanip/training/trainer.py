@@ -27,7 +27,8 @@ import torch
 
 from .. import distributed as dist_utils
 from .batches import to_policy_batch
-from .checkpoint import atomic_save, policy_state
+from ..files import DataFileError, load_tensors, save_described
+from .checkpoint import policy_state
 
 
 @dataclass
@@ -94,14 +95,29 @@ def steps_to_plateau(history: Sequence[float], window: int = 50, tolerance: floa
     return int(close[0] + window) if len(close) else len(h)
 
 
+def seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
 def _rng_state() -> dict:
-    return dict(torch=torch.get_rng_state(), numpy=np.random.get_state(), python=random.getstate())
+    """The process-wide generators as plain data (numpy's key array as a tensor)."""
+    kind, key, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss = random.getstate()
+    return dict(torch=torch.get_rng_state(),
+                numpy=dict(kind=str(kind), key=torch.from_numpy(key.astype(np.int64)), pos=int(pos),
+                           has_gauss=int(has_gauss), cached=float(cached)),
+                python=dict(version=int(version), internal=torch.tensor(internal, dtype=torch.int64),
+                            gauss=None if gauss is None else float(gauss)))
 
 
 def _set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
+    n = state["numpy"]
+    np.random.set_state((n["kind"], n["key"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(int(x) for x in p["internal"].tolist()), p["gauss"]))
 
 
 class StageTrainer:
@@ -167,6 +183,13 @@ class StageTrainer:
         self.step = 0
         self.history: list[float] = []
 
+    @property
+    def checkpoint_interval(self) -> int:
+        """``checkpoint_every``, but at least four checkpoints per stage: a short stage (the
+        smoke budget trains 10 steps) is resumable mid-way too."""
+        every = self.config.checkpoint_every
+        return min(every, max(1, self.config.steps // 4)) if every else 0
+
     def _make_optimizer(self):
         c = self.config
         if c.optimizer == "adam":
@@ -229,14 +252,21 @@ class StageTrainer:
         if self.checkpoint is not None:
             state = self.state_dict()
             if dist_utils.is_main():
-                atomic_save(state, self.checkpoint)
+                save_described(state, self.checkpoint, dict(
+                    kind="imanip.trainer", tag=self.tag, step=self.step, config=state["config"],
+                    growth_log=state["policy"]["growth_log"]))
             dist_utils.barrier()
 
     def try_resume(self) -> bool:
         if self.checkpoint is None or not self.checkpoint.is_file():
             return False
-        state = torch.load(self.checkpoint, map_location="cpu", weights_only=False)
-        self.load_state_dict(state)
+        state = load_tensors(self.checkpoint, "training checkpoint")
+        try:
+            self.load_state_dict(state)
+        except (KeyError, TypeError, RuntimeError) as exc:
+            first = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+            raise DataFileError(f"{self.checkpoint}: does not fit this training run ({first}); "
+                                "it belongs to another configuration or is damaged") from None
         return True
 
     # -- loop -----------------------------------------------------------------------------
@@ -274,8 +304,11 @@ class StageTrainer:
 
         ``stop_after`` ends the call after that many steps of this call (to test resuming).
         """
-        if resume:
-            self.try_resume()
+        resumed = resume and self.try_resume()
+        if not resumed and self.step == 0:
+            # Dropout and anything else on the process-wide generators: derived from the
+            # stage's seed, so a fresh stage and a resumed one draw the same numbers.
+            seed_everything(dist_utils.rank_seed(self.config.seed) + 2)
         if self.ddp is not None:
             with self.module.running_through(self.ddp):
                 return self._fit(stop_after)
@@ -297,7 +330,8 @@ class StageTrainer:
             last = self.train_step()
             self.history.append(last["loss"])
             self.step += 1
-            if main and self.logger is not None and self.step % c.log_every == 0:
+            # The last step is always logged: a short stage (smoke) leaves no empty log.
+            if main and self.logger is not None and (self.step % c.log_every == 0 or self.step == c.steps):
                 for key, value in last.items():
                     self.logger.log_scalar(f"{self.tag}/{key}", value, step=self.step)
             if bar is not None:
@@ -305,7 +339,7 @@ class StageTrainer:
                 if self.step % 5 == 0:
                     rate = (self.step - start) / max(time.perf_counter() - t0, 1e-9)
                     bar.set_postfix(loss=f"{last['loss']:.3f}", sps=f"{rate:.1f}")
-            if c.checkpoint_every and self.step % c.checkpoint_every == 0:
+            if self.checkpoint_interval and self.step % self.checkpoint_interval == 0:
                 self.save()
             if stop_after is not None and self.step - start >= stop_after:
                 break

@@ -1,0 +1,102 @@
+"""Bad input to the command line: exit non-zero with one line naming the problem, no traceback."""
+
+import json
+import pickle
+
+import pytest
+import torch
+
+from imanip.cli import main
+from imanip.training.checkpoint import save_policy
+from imanip.training.single import make_policy
+from synthetic_data import synthetic_dataset
+
+
+def fails(capsys, argv, *needles, code=1):
+    """``imanip argv`` exits with ``code`` and one stderr line holding every needle."""
+    try:
+        got = main(argv)
+    except SystemExit as exc:  # argparse's own refusals
+        got = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert got == code, f"exit {got}, stderr {err}"
+    assert err and "Traceback" not in "\n".join(err)
+    assert all(n in err[-1] for n in needles), err[-1]
+    return err[-1]
+
+
+@pytest.fixture(scope="module")
+def policy_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ckpt") / "policy.pt"
+    save_policy(make_policy("cpu", seed=0), path, skills=["turn_tap"])
+    return path
+
+
+def test_damaged_or_foreign_checkpoints(capsys, tmp_path, policy_file):
+    data = policy_file.read_bytes()
+    (tmp_path / "cut.pt").write_bytes(data[: len(data) // 3])
+    (tmp_path / "empty.pt").write_bytes(b"")
+    with open(tmp_path / "planted.pt", "wb") as f:
+        pickle.dump({"policy": print}, f)
+    fails(capsys, ["eval", str(tmp_path / "cut.pt")], "cut.pt", "truncated")
+    fails(capsys, ["eval", str(tmp_path / "empty.pt")], "empty.pt", "empty")
+    fails(capsys, ["eval", str(tmp_path / "planted.pt")], "planted.pt", "pickled")
+    fails(capsys, ["eval", str(tmp_path / "absent.pt")], "absent.pt", "no such")
+    # A copy whose bytes changed after writing: the sidecar's checksum says so.
+    raw = bytearray(data)
+    raw[len(raw) // 2: len(raw) // 2 + 24] = bytes(24)
+    bad = tmp_path / "flipped" / "policy.pt"
+    bad.parent.mkdir()
+    bad.write_bytes(bytes(raw))
+    (bad.parent / "policy.json").write_bytes(policy_file.with_suffix(".json").read_bytes())
+    fails(capsys, ["eval", str(bad)], "corrupted")
+
+
+def test_a_checkpoint_of_another_shape_is_named(capsys, tmp_path, policy_file):
+    ckpt = torch.load(policy_file, weights_only=True)
+    state = ckpt["policy"]["state_dict"]
+    dropped = sorted(state)[0]
+    del state[dropped]
+    torch.save(ckpt, tmp_path / "missing.pt")
+    fails(capsys, ["eval", str(tmp_path / "missing.pt")], "missing", dropped)
+    ckpt = torch.load(policy_file, weights_only=True)
+    name = next(k for k, v in ckpt["policy"]["state_dict"].items() if v.ndim == 2)
+    ckpt["policy"]["state_dict"][name] = torch.zeros(3, 3)
+    torch.save(ckpt, tmp_path / "shape.pt")
+    fails(capsys, ["eval", str(tmp_path / "shape.pt")], name, "shape [3, 3]")
+    ckpt = torch.load(policy_file, weights_only=True)
+    ckpt["policy"]["state_dict"][name] = torch.full_like(ckpt["policy"]["state_dict"][name], float("nan"))
+    torch.save(ckpt, tmp_path / "nan.pt")
+    fails(capsys, ["eval", str(tmp_path / "nan.pt")], name, "NaN")
+
+
+def test_out_of_range_values(capsys, policy_file, tmp_path):
+    fails(capsys, ["eval", str(policy_file), "--episodes", "0"], "--episodes", ">= 1", code=2)
+    fails(capsys, ["train", "--data", "x", "--out", str(tmp_path), "--lr", "nan"], "--lr", code=2)
+    fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "-3", "--out", str(tmp_path)], "--episodes", code=2)
+
+
+def test_malformed_results_and_datasets(capsys, tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    doc = dict(scenario="B1-1N1", skills=["a", "b"], method="x",
+               stages=[dict(new=["a"], learned=["a"], success=None)])
+    (run / "results.json").write_text(json.dumps(doc))
+    fails(capsys, ["report", str(run)], "results.json", "success")
+    (run / "results.json").write_text("{")
+    fails(capsys, ["report", str(run)], "results.json", "JSON")
+    ds = synthetic_dataset(n=4).save(tmp_path / "ds")
+    meta = json.loads((ds / "meta.json").read_text())
+    (ds / "meta.json").write_text(json.dumps(dict(meta, samples=99)))
+    fails(capsys, ["train", "--data", str(ds), "--out", str(tmp_path / "t"), "--steps", "1"], "99")
+
+
+def test_nothing_is_overwritten_without_asking(capsys, tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.md").write_text("keep")
+    fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "1", "--out", str(out)], "notes.md")
+    ds = synthetic_dataset(n=4).save(tmp_path / "ds")
+    fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "1", "--out", str(ds)], "--overwrite")
+    fails(capsys, ["train", "--data", str(ds), "--out", str(out), "--steps", "1"], "notes.md")
+    assert (out / "notes.md").read_text() == "keep"
