@@ -145,14 +145,15 @@ def test_sigkill_at_a_random_moment_in_each_stage_then_resume_is_exact(tmp_path)
     subprocess.run(worker + [str(tmp_path / "full")], check=True, timeout=600)
     reference, weights = _run_state(tmp_path / "full")
     rng = random.Random()
-    for stage in (0, 1):
+    # Stage 0: after its first checkpoint. Stage 1: just after run.pt records stage 0, which
+    # is where the new prompts and W_Q/W_K columns are drawn and no stage-1 checkpoint exists.
+    for stage, marker, delay in ((0, "stage_0/trainer.pt", 1.5), (1, "run.pt", 0.5)):
         out = tmp_path / f"killed_in_{stage}"
         proc = subprocess.Popen(worker + [str(out)])
         deadline = time.time() + 300
-        # Wait for this stage's first checkpoint, then let it run a random while longer.
-        while not (out / f"stage_{stage}" / "trainer.pt").exists() and proc.poll() is None and time.time() < deadline:
-            time.sleep(0.02)
-        time.sleep(rng.uniform(0.0, 1.5))
+        while not (out / marker).exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, delay))
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         subprocess.run(worker + [str(out)], check=True, timeout=600)
