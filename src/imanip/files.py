@@ -36,9 +36,12 @@ class DataFileError(ValueError):
 # -- atomic writes ------------------------------------------------------------------------
 
 @contextmanager
-def _temp_beside(path: Path):
+def temp_beside(path: str | os.PathLike, suffix: str = ".tmp"):
+    """Yield a unique temporary file name beside ``path`` (ending in ``suffix``, for
+    writers that pick a format by extension); it replaces ``path`` on success."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     try:
         yield Path(tmp)
@@ -70,7 +73,7 @@ def atomic_folder(path: str | os.PathLike):
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     path = Path(path)
-    with _temp_beside(path) as tmp:
+    with temp_beside(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(data)
             f.flush()
@@ -91,7 +94,7 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
     something to write into a file that ``load_tensors`` would then refuse)."""
     check_plain(obj, str(path))
     path = Path(path)
-    with _temp_beside(path) as tmp:
+    with temp_beside(path) as tmp:
         torch.save(obj, tmp)
     return path
 
@@ -183,7 +186,7 @@ def save_described(obj: Any, path: str | os.PathLike, doc: dict) -> Path:
             previous = json.loads(side.read_text()).get("sha256")
         except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
             previous = None
-    with _temp_beside(path) as tmp:
+    with temp_beside(path) as tmp:
         torch.save(obj, tmp)
         atomic_write_json(side, dict(doc, file=path.name, sha256=sha256(tmp), previous_sha256=previous))
     return path

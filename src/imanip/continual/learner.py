@@ -166,12 +166,13 @@ class ContinualLearner:
         mem_name = f"memory_{completed}"
         memory.save(self.out / mem_name)
         method = asdict(self.method)
+        policy = policy_state(module)
         save_described(
-            dict(completed=completed, policy=policy_state(module), ewc=ewc.state() if ewc else None,
+            dict(completed=completed, policy=policy, ewc=ewc.state() if ewc else None,
                  results=results, method=method, scenario=self.scenario.spec, memory=mem_name),
             self.out / "run.pt",
             dict(kind="imanip.run", completed=completed, method=method, scenario=self.scenario.spec,
-                 memory=mem_name, policy_config=policy_state(module)["config"], seed=self.config.seed),
+                 memory=mem_name, policy_config=policy["config"], seed=self.config.seed),
         )
         for old in self.out.glob("memory*"):
             if old.is_dir() and old.name != mem_name:

@@ -24,7 +24,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from ..files import DataFileError, atomic_folder, atomic_write_json, read_json
+from ..files import DataFileError, atomic_folder, atomic_write_json, claim_output, read_json
 from .columns import read_columns, write_columns
 
 META = "meta.json"
@@ -100,18 +100,8 @@ class KeyframeDataset:
     def check_target(path: str | os.PathLike, overwrite: bool = False) -> Path:
         """``path`` if a dataset may be written there: new, empty, or (with ``overwrite``)
         holding a dataset and nothing else."""
-        path = Path(path)
-        if path.exists():
-            if not path.is_dir():
-                raise FileExistsError(f"{path}: exists and is not a folder")
-            present = sorted(p.name for p in path.iterdir())
-            foreign = [n for n in present if n not in ENTRIES]
-            if foreign:
-                raise FileExistsError(f"{path}: holds files that are not a dataset's ({', '.join(foreign[:5])}); "
-                                      "choose an empty folder")
-            if present and not overwrite:
-                raise FileExistsError(f"{path}: already holds a dataset; pass --overwrite to replace it")
-        return path
+        # Replaced later by the atomic swap, so nothing is deleted here (resumable=overwrite).
+        return claim_output(path, ENTRIES, command="imanip record", resumable=overwrite)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "KeyframeDataset":

@@ -46,22 +46,14 @@ def _fit(text: str, width_px: int, char_px: int = 6) -> str:
 
 def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float) -> Path:
     """(H, W, 3) uint8 frames -> an H.264 mp4 (written to a temporary name, then renamed)."""
-    import tempfile
-
     import imageio
 
+    from ..files import temp_beside
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
+    with temp_beside(path, suffix=path.suffix) as tmp:
         # macro_block_size=1: our 256x286 frames are not multiples of 16.
-        imageio.mimsave(tmp, list(frames), fps=fps, macro_block_size=1)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+        imageio.mimsave(str(tmp), list(frames), fps=fps, macro_block_size=1)
     return path
 
 

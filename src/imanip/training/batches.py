@@ -109,10 +109,10 @@ class DatasetSampler:
                 raise KeyError(f"DatasetSampler: {ds.skill} samples lack 'keyframe_idx' (needed by balance='keyframe')")
             kf = ds.data.get("keyframe_idx").reshape(-1).long()
             _, inverse, counts = torch.unique(kf, return_inverse=True, return_counts=True)
-            weight = 1.0 / (counts[inverse].double() * len(counts))
-            if self.keyframe_share is not None:
-                weight = self._share_keyframe_obs(ds, inverse, len(counts))
-            parts.append(weight)
+            if self.keyframe_share is None:
+                parts.append(1.0 / (counts[inverse].double() * len(counts)))
+            else:
+                parts.append(self._share_keyframe_obs(ds, inverse, len(counts)))
         return torch.cat(parts) / len(self.datasets)
 
     def _share_keyframe_obs(self, ds, group: torch.Tensor, n_groups: int) -> torch.Tensor:

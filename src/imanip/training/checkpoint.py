@@ -13,15 +13,9 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import Any
-
 import torch
 
-from ..files import DataFileError, atomic_torch_save, load_tensors, save_described
-
-
-def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
-    return atomic_torch_save(obj, path)
+from ..files import DataFileError, load_tensors, save_described
 
 
 def policy_state(policy) -> dict:
