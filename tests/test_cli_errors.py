@@ -100,3 +100,17 @@ def test_nothing_is_overwritten_without_asking(capsys, tmp_path):
     fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "1", "--out", str(ds)], "--overwrite")
     fails(capsys, ["train", "--data", str(ds), "--out", str(out), "--steps", "1"], "notes.md")
     assert (out / "notes.md").read_text() == "keep"
+    traj = tmp_path / "demos.h5"
+    traj.write_bytes(b"theirs")
+    fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "1", "--out", str(tmp_path / "new"),
+                   "--trajectory", str(traj)], "demos.h5", "--overwrite")
+    fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "1", "--out", str(tmp_path / "new"),
+                   "--trajectory", str(tmp_path / "demos.hdf")], "ends in .h5")
+    assert traj.read_bytes() == b"theirs" and not (tmp_path / "new").exists()
+
+
+def test_trajectory_files_that_cannot_be_imported(capsys, tmp_path):
+    fails(capsys, ["import-trajectory", str(tmp_path / "none.h5"), "--out", str(tmp_path / "ds")], "none.h5")
+    (tmp_path / "bad.h5").write_bytes(b"not hdf5")
+    (tmp_path / "bad.json").write_text("{")
+    fails(capsys, ["import-trajectory", str(tmp_path / "bad.h5"), "--out", str(tmp_path / "ds")], "bad.json", "not JSON")

@@ -90,7 +90,9 @@ def _cmd_record(args) -> int:
     from .data.recording import record_skill
     from .doctor import SimulatorUnavailable
 
-    # Refuse a folder we must not write before spending minutes recording into it.
+    # Refuse what we must not write before spending minutes recording into it.
+    if args.trajectory:
+        _check_trajectory_target(args.trajectory, args.overwrite)
     KeyframeDataset.check_target(args.out, overwrite=args.overwrite)
     bar = tqdm(total=args.episodes, desc=f"record {args.skill}", unit="demo", file=sys.stderr)
 
@@ -102,7 +104,7 @@ def _cmd_record(args) -> int:
     try:
         samples, meta, stats = record_skill(
             args.skill, args.episodes, seed=args.seed, augment_every=args.augment_every, progress=progress,
-            keyframes=args.keyframes, workers=args.workers,
+            keyframes=args.keyframes, workers=args.workers, trajectories=bool(args.trajectory),
         )
     except SimulatorUnavailable as exc:
         return _fail("record", exc)
@@ -113,7 +115,46 @@ def _cmd_record(args) -> int:
     KeyframeDataset(samples, meta).save(args.out, overwrite=args.overwrite)
     out = stats.summary()
     out.update(samples=len(samples), out=str(args.out), waypoint_agreement=meta["waypoint_agreement"])
+    if args.trajectory:
+        from .data.maniskill_format import write_trajectories
+
+        out["trajectory"] = str(write_trajectories(args.trajectory, stats.trajectories, stats.env_info,
+                                                   overwrite=args.overwrite))
     print(json.dumps(out))
+    return 0
+
+
+def _check_trajectory_target(path: str, overwrite: bool) -> None:
+    target = Path(path)
+    if target.suffix != ".h5":
+        raise ValueError(f"--trajectory {path}: a ManiSkill trajectory file ends in .h5")
+    for p in (target, target.with_suffix(".json")):
+        if p.exists() and not overwrite:
+            raise FileExistsError(f"{p} exists; pass --overwrite to replace it")
+
+
+def _cmd_import(args) -> int:
+    from tqdm import tqdm
+
+    from .data.dataset import KeyframeDataset
+    from .data.maniskill_format import trajectories_to_dataset
+
+    KeyframeDataset.check_target(args.out, overwrite=args.overwrite)
+    bar = tqdm(desc=f"import {Path(args.trajectory).name}", unit="demo", file=sys.stderr)
+
+    def progress(done, total):
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        samples, meta = trajectories_to_dataset(args.trajectory, augment_every=args.augment_every,
+                                                skill=args.skill, progress=progress)
+    finally:
+        bar.close()
+    KeyframeDataset(samples, meta).save(args.out, overwrite=args.overwrite)
+    print(json.dumps(dict(skill=meta["skill"], episodes=meta["episodes"], samples=len(samples),
+                          keyframe_source=meta["keyframe_source"], out=str(args.out))))
     return 0
 
 
@@ -296,7 +337,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keyframes", choices=["waypoints", "heuristic"], default="waypoints",
                    help="keyframe labels: the expert's commanded waypoints, or PerAct's discovery on the dense trajectory")
     p.add_argument("--workers", type=_count(1), default=1, help="processes attempting seeds side by side (same demos)")
+    p.add_argument("--trajectory", default=None, metavar="FILE.h5",
+                   help="also write the demos in ManiSkill's trajectory format (FILE.h5 + FILE.json)")
     p.set_defaults(func=_cmd_record)
+
+    p = sub.add_parser("import-trajectory",
+                       help="a keyframe dataset from a ManiSkill trajectory file (.h5 + .json with env states)")
+    p.add_argument("trajectory", help="FILE.h5 (FILE.json beside it)")
+    p.add_argument("--out", required=True, help="dataset folder to write (empty or new)")
+    p.add_argument("--overwrite", action="store_true", help="replace the dataset already in --out")
+    p.add_argument("--skill", default=None, help="the suite skill (default: found from the file's env_id)")
+    p.add_argument("--augment-every", type=_count(0), default=10, help="demo-augmentation stride in frames (0: off)")
+    p.set_defaults(func=_cmd_import)
 
     p = sub.add_parser("replay", help="execute datasets' keyframe labels open loop on their own seeds (a data check)")
     p.add_argument("data", nargs="+", help="dataset folders written by `imanip record`")

@@ -31,6 +31,10 @@ class RecordStats:
     failures: dict = field(default_factory=dict)  # seed -> reason
     seconds: float = 0.0
     waypoint_agreement: list = field(default_factory=list)
+    #: the successful demos' dense trajectories (``record_skill(trajectories=True)``)
+    trajectories: list = field(default_factory=list, repr=False)
+    #: ManiSkill's ``env_info`` of the task (with ``trajectories``)
+    env_info: dict = field(default_factory=dict, repr=False)
 
     def summary(self) -> dict:
         return dict(
@@ -43,8 +47,16 @@ class RecordStats:
         )
 
 
-def run_expert_dense(env, seed: int, variation: Optional[int] = None):
-    """One expert episode with dense recording; returns (success, trajectory, reason)."""
+def _flag(value) -> bool:
+    """A (batched) success flag from a ManiSkill info dict as one bool."""
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    return bool(np.asarray(value).reshape(-1)[0])
+
+
+def run_expert_dense(env, seed: int, variation: Optional[int] = None, dense: bool = False):
+    """One expert episode with dense recording; returns (success, trajectory, reason).
+    ``dense`` also keeps the actions and state dicts of ManiSkill's trajectory format."""
     from tensordict import TensorDict as TD
 
     data = {"seed": torch.tensor(seed)}
@@ -52,12 +64,13 @@ def run_expert_dense(env, seed: int, variation: Optional[int] = None):
         data["variation"] = torch.tensor(variation)
     env.reset(TD(data, []))
     base, executor = env.base, env.executor
-    traj = DenseTrajectory()
+    traj = DenseTrajectory(dense=dense)
     current = {"ignore": True}
     traj.record(base, executor.gripper_command > 0, True)
 
-    def on_step(_info):
+    def on_step(info):
         traj.record(base, executor.gripper_command > 0, current["ignore"])
+        traj.record_step(executor.last_action, _flag(info.get("success", False)))
 
     executor.on_step = on_step
     reason = ""
@@ -187,15 +200,21 @@ def build_samples(env, traj: DenseTrajectory, keyframes: list[int], targets: lis
     return torch.stack(rows)
 
 
-def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_size: int) -> dict:
-    """One expert episode on ``seed``; its samples (episode index 0, renumbered later) if it succeeded."""
-    ok, traj, reason = run_expert_dense(env, seed)
+def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_size: int, dense: bool = False) -> dict:
+    """One expert episode on ``seed``; its samples (episode index 0, renumbered later) if it
+    succeeded, and with ``dense`` its trajectory in ManiSkill's terms."""
+    ok, traj, reason = run_expert_dense(env, seed, dense=dense)
     if not ok:
         return dict(seed=seed, ok=False, reason=reason)
     keys, targets = keyframe_targets(traj, keyframes, env.executor.n_arm)
     td = build_samples(env, traj, keys, targets, 0, augment_every, bounds, voxel_size, env.max_keyframes)
-    return dict(seed=seed, ok=True, samples=td, instruction=env.base.instruction, keyframes=keys,
-                agreement=_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends))
+    out = dict(seed=seed, ok=True, samples=td, instruction=env.base.instruction, keyframes=keys,
+               agreement=_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends))
+    if dense:
+        from .maniskill_format import episode_record
+
+        out["trajectory"] = episode_record(traj, seed, int(env.base.variation), env.base.control_mode, keys, targets)
+    return out
 
 
 def _make_env(env_id: str, env_kwargs: Optional[dict]):
@@ -204,12 +223,12 @@ def _make_env(env_id: str, env_kwargs: Optional[dict]):
     return ManiSkillEnv(env_id, obs_mode="state", action_mode="keyframe", **(env_kwargs or {}))
 
 
-def _record_block(env_id, seeds, keyframes, augment_every, voxel_size, env_kwargs) -> list[dict]:
+def _record_block(env_id, seeds, keyframes, augment_every, voxel_size, env_kwargs, dense=False) -> list[dict]:
     """A worker process: attempts on consecutive seeds with its own environment."""
     torch.set_num_threads(1)
     env = _make_env(env_id, env_kwargs)
     try:
-        return [_attempt(env, s, keyframes, augment_every, env.bounds.as_tuple(), voxel_size) for s in seeds]
+        return [_attempt(env, s, keyframes, augment_every, env.bounds.as_tuple(), voxel_size, dense) for s in seeds]
     finally:
         env.close()
 
@@ -225,8 +244,13 @@ def record_skill(
     progress: Optional[Callable[[int, int], None]] = None,
     keyframes: str = "waypoints",
     workers: int = 1,
+    trajectories: bool = False,
 ):
     """Record ``episodes`` successful demos; returns (samples TensorDict, meta, stats).
+
+    With ``trajectories`` the successful demos' dense trajectories (every joint command and
+    simulator state, in ManiSkill's terms) are kept in ``stats.trajectories``, for
+    :func:`~imanip.data.maniskill_format.write_trajectories`.
 
     The demos are those of the first ``episodes`` seeds from ``seed`` on whose expert run
     succeeds, whatever ``workers`` is: with several workers, processes attempt blocks of
@@ -258,10 +282,11 @@ def record_skill(
     def attempts(block):
         if pool is None:
             for s in block:  # one at a time, so progress moves with every demo
-                yield _attempt(env, s, keyframes, augment_every, bounds, voxel_size)
+                yield _attempt(env, s, keyframes, augment_every, bounds, voxel_size, trajectories)
             return
         parts = [block[w::workers] for w in range(workers)]
-        futures = [pool.submit(_record_block, env_id, part, keyframes, augment_every, voxel_size, env_kwargs)
+        futures = [pool.submit(_record_block, env_id, part, keyframes, augment_every, voxel_size, env_kwargs,
+                               trajectories)
                    for part in parts if part]
         yield from sorted((r for f in futures for r in f.result()), key=lambda r: r["seed"])
 
@@ -283,6 +308,8 @@ def record_skill(
                     episode_keyframes.append(r["keyframes"])
                     stats.keyframes.append(len(r["keyframes"]))
                     stats.waypoint_agreement.append(r["agreement"])
+                    if trajectories:
+                        stats.trajectories.append(r["trajectory"])
                     stats.succeeded += 1
                 else:
                     stats.failures[r["seed"]] = r["reason"]
@@ -293,6 +320,10 @@ def record_skill(
         if pool is not None:
             pool.shutdown()
     stats.seconds = time.perf_counter() - t0
+    if trajectories:
+        from .maniskill_format import env_info
+
+        stats.env_info = env_info(env._gym, env_id)
     if stats.succeeded < episodes:
         env.close()
         raise RuntimeError(
@@ -311,10 +342,7 @@ def record_skill(
         augment_every=augment_every,
         voxel_size=voxel_size,
         bounds=list(bounds),
-        camera=dict(
-            eye=list(env.camera.eye), target=list(env.camera.target), width=env.camera.width,
-            height=env.camera.height, fov=env.camera.fov, near=env.camera.near, far=env.camera.far,
-        ),
+        camera=camera_meta(env),
         attempted=stats.attempted,
         failed_seeds={str(k): v for k, v in stats.failures.items()},
         waypoint_agreement=float(np.mean(stats.waypoint_agreement)),
@@ -322,6 +350,13 @@ def record_skill(
     )
     env.close()
     return samples, meta, stats
+
+
+def camera_meta(env) -> dict:
+    """The front camera of ``env`` as plain numbers (a dataset's ``meta["camera"]``)."""
+    c = env.camera
+    return dict(eye=list(c.eye), target=list(c.target), width=c.width, height=c.height, fov=c.fov,
+                near=c.near, far=c.far)
 
 
 def _agreement(keyframes: list[int], waypoint_ends: list[int], tol: int = 12) -> float:

@@ -25,6 +25,11 @@ class DenseTrajectory:
     waypoint_ends: list = field(default_factory=list)
     #: what the expert commanded at each waypoint: (position, quaternion wxyz, gripper_open, ignore_collision)
     waypoint_targets: list = field(default_factory=list)
+    #: keep actions, per-step success and state dicts (for ManiSkill's .h5 format)
+    dense: bool = False
+    actions: list = field(default_factory=list)
+    success: list = field(default_factory=list)
+    state_dicts: list = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.qpos)
@@ -40,6 +45,14 @@ class DenseTrajectory:
         self.tcp_quaternion.append(tcp.q[0].cpu().numpy().astype(np.float64))
         self.ignore_collision.append(bool(ignore_collision))
         self.sim_state.append(env.get_state()[0].cpu().clone())
+        if self.dense:
+            self.state_dicts.append(_first_env(env.get_state_dict()))
+
+    def record_step(self, action, success: bool) -> None:
+        """The command that led to the state recorded last, and the task's success after it."""
+        if self.dense:
+            self.actions.append(np.asarray(action, dtype=np.float32).reshape(-1).copy())
+            self.success.append(bool(success))
 
     def arrays(self) -> dict[str, np.ndarray]:
         return dict(
@@ -50,3 +63,10 @@ class DenseTrajectory:
             tcp_quaternion=np.stack(self.tcp_quaternion),
             ignore_collision=np.asarray(self.ignore_collision),
         )
+
+
+def _first_env(state):
+    """A (batched) ManiSkill state dict as numpy arrays of the first environment."""
+    if isinstance(state, dict):
+        return {k: _first_env(v) for k, v in state.items()}
+    return state[0].cpu().numpy().copy()

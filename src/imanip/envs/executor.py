@@ -85,6 +85,7 @@ class KeyframeExecutor:
         self.max_path_steps = max_path_steps
         self.gripper_command = GRIPPER_OPEN
         self.on_step: Optional[Callable[[dict], None]] = None
+        self.last_action: Optional[np.ndarray] = None
         self._collision_points: Optional[np.ndarray] = None
         self._planner = None
         self._planner_for = None
@@ -212,6 +213,8 @@ class KeyframeExecutor:
     def step(self, arm_qpos: np.ndarray) -> dict:
         action = np.concatenate([arm_qpos[: self.n_arm], [self.gripper_command]]).astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(action)
+        # Recorders (videos, trajectory files) read the joint command of the step just taken.
+        self.last_action = action
         if self.on_step is not None:
             self.on_step(info)
         return info
