@@ -158,7 +158,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     from imanip.objectives.action_loss import KeyframeActionLoss
-    from imanip.training.batches import DatasetSampler
+    from imanip.data.batches import DatasetSampler
     from imanip.training.checkpoint import save_policy
     from imanip.training.single import make_policy
     from imanip.training.trainer import StageTrainer, TrainConfig

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
@@ -163,25 +162,28 @@ def make_logger(kind: str, out: Path, name: str):
 
 
 def method_from(cfg: dict, name: str):
+    """The preset ``name`` with the experiment's method options applied (checked now, not mid-run)."""
     from .continual.methods import preset
 
-    method = preset(name)
     changes = {}
     for key in ("per_keyframe", "prompt_length", "extend_dim"):
         if cfg.get(key, -1) >= 0:
-            changes[key] = int(cfg[key]) or (None if key == "prompt_length" else 0)
-    if cfg.get("distill_weight", -1) >= 0:
-        changes["distill_weight"] = float(cfg["distill_weight"])
-    if cfg.get("memory_fraction", -1) >= 0:
-        changes["memory_fraction"] = float(cfg["memory_fraction"])
+            changes[key] = int(cfg[key])
+    for key in ("distill_weight", "memory_fraction"):
+        if cfg.get(key, -1) >= 0:
+            changes[key] = float(cfg[key])
     if cfg.get("selector"):
-        changes["selector"] = None if cfg["selector"] == "none" else cfg["selector"]
+        changes["selector"] = cfg["selector"]
     if cfg.get("freeze"):
         changes["freeze"] = cfg["freeze"] if "," not in cfg["freeze"] else tuple(cfg["freeze"].split(","))
-    if changes:
-        method = replace(method, **changes)
-        method.freeze_groups()  # refuse an unknown freezing policy now, not mid-run
-    return method
+    from .continual.plugins import PLUGINS
+
+    method = preset(name)
+    # An experiment's options apply to every method it runs: a plugin's own options (say
+    # per_keyframe) only to the methods that have the plugin; main options switch it on.
+    mains = {c.main_option for c in PLUGINS.values()}
+    present = method.options()
+    return method.configure(**{k: v for k, v in changes.items() if k in mains or k in present})
 
 
 def skill_order(cfg: dict) -> list[str]:

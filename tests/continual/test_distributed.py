@@ -28,7 +28,7 @@ def test_one_ddp_step_equals_one_step_on_the_union_of_the_ranks_batches(tmp_path
     from dist_worker import TINY, datasets
 
     from imanip.objectives.action_loss import KeyframeActionLoss
-    from imanip.training.batches import to_policy_batch
+    from imanip.data.batches import to_policy_batch
     from imanip.training.single import make_policy
 
     torchrun("step", tmp_path)

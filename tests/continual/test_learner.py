@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from imanip.continual import ContinualLearner, LearnerConfig, Scenario, preset
-from imanip.continual.hooks import before_stage, make_teacher
+from imanip.continual.plugins import StageContext, make_teacher
 from imanip.evaluation.offline import offline_evaluator
 from imanip.training import TrainConfig
 from imanip.training.single import make_policy
@@ -73,6 +73,16 @@ def test_existing_run_is_not_overwritten(datasets, tmp_path):
         _learner(datasets, tmp_path, steps=2).run()
 
 
+def _grow_and_freeze(module, method, stage):
+    """What the learner does to the model at the start of ``stage``."""
+    ctx = StageContext(module=module, stage=stage, datasets={}, skill_ids={}, config=None, train=None, out=None)
+    for p in method.plugins:
+        p.grow(ctx)
+    module.policy.freeze(list(module.policy.parameter_groups()), frozen=False)
+    for p in method.plugins:
+        p.freeze_parameters(ctx)
+
+
 def test_frozen_groups_and_teacher_are_bit_identical_across_a_stage(datasets):
     from imanip.continual.scenario import Stage
     from imanip.objectives.action_loss import KeyframeActionLoss
@@ -81,9 +91,9 @@ def test_frozen_groups_and_teacher_are_bit_identical_across_a_stage(datasets):
 
     module = make_policy("cpu", seed=0)
     method = preset("imanip")
-    before_stage(module, method, Stage(0, ("s0",), ("s0",)))
+    _grow_and_freeze(module, method, Stage(0, ("s0",), ("s0",)))
     teacher = make_teacher(module)
-    before_stage(module, method, Stage(1, ("s1",), ("s0", "s1")))
+    _grow_and_freeze(module, method, Stage(1, ("s1",), ("s0", "s1")))
     groups = module.policy.parameter_groups()
     frozen = {n: p.detach().clone() for g in ("encoder", "perceiver", "prompts_old") for n, p in groups[g]}
     trained = {n: p.detach().clone() for g in ("prompts", "perceiver_extensions", "decoder") for n, p in groups[g]}

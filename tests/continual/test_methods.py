@@ -1,7 +1,5 @@
 """A method's names and values are checked when it is made, not after a stage has trained."""
 
-from dataclasses import replace
-
 import pytest
 
 from imanip.continual import PRESETS, Scenario, preset
@@ -19,11 +17,11 @@ def test_every_preset_is_valid():
     (dict(memory_fraction=1.5), "memory_fraction"),
     (dict(per_keyframe=0), "per_keyframe"),
     (dict(distill_weight=-1.0), "distill_weight"),
-    (dict(prompt_length=0), "prompt_length"),
+    (dict(prompt_length=-1), "prompt_length"),
 ])
 def test_a_wrong_value_is_refused_at_once_with_the_allowed_ones(change, message):
     with pytest.raises(ValueError, match=message):
-        replace(preset("imanip"), **change)
+        preset("imanip").configure(**change)
 
 
 def test_unknown_method_and_scenario_skill_are_named():

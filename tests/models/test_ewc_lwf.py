@@ -5,11 +5,12 @@ import torch
 from model_helpers import make_batch, tiny_config
 from tensordict import TensorDict
 
-from imanip.continual.hooks import make_teacher
+from imanip.continual.plugins import make_teacher
 from imanip.models import VoxelPolicy, VoxelPolicyModule
 from imanip.objectives import KeyframeActionLoss
 from imanip.objectives.ewc import EWCPenalty, estimate_fisher
 from imanip.objectives.lwf import LwFLoss
+from imanip.objectives.distillation import DistillationLoss
 
 
 def _module(seed=0):
@@ -66,3 +67,28 @@ def test_estimated_fisher_is_a_mean_of_squared_gradients():
     assert set(fisher) == {n for n, _ in module.named_parameters()}
     assert all((f >= 0).all() for f in fisher.values())
     assert sum(float(f.sum()) for f in fisher.values()) > 0
+
+
+def test_teacher_losses_work_before_or_after_the_action_loss():
+    torch.manual_seed(0)
+    module = VoxelPolicyModule(VoxelPolicy(tiny_config())).eval()
+    teacher = make_teacher(module)
+    with torch.no_grad():
+        for p in module.policy.decoder.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    batch = make_batch(batch=2, n=256, voxel_size=16)
+    for make in (lambda: DistillationLoss(teacher, 1.0, student=module), lambda: LwFLoss(teacher, 1.0, student=module)):
+        first = batch.clone()
+        early = make()(first)
+        KeyframeActionLoss(module)(first)
+        second = batch.clone()
+        KeyframeActionLoss(module)(second)
+        late = make()(second)
+        (key,) = early.keys()
+        assert early[key].item() > 0 and torch.allclose(early[key], late[key])
+    renamed = DistillationLoss(teacher, 1.0, student=module)
+    renamed.set_keys(trans_idx=("target", "voxel"))
+    td = batch.clone()
+    td.set(("target", "voxel"), td.get(("action", "trans_idx")))
+    del td["action", "trans_idx"]
+    assert renamed(td)["loss_distill"].item() > 0, "the declared key is the one read"

@@ -16,7 +16,7 @@ from imanip.data.dataset import KeyframeDataset
 from imanip.data.recording import record_skill
 from imanip.evaluation.offline import action_match
 from imanip.objectives.action_loss import KeyframeActionLoss
-from imanip.training.batches import DatasetSampler
+from imanip.data.batches import DatasetSampler
 from imanip.training.single import make_policy
 from imanip.training.trainer import StageTrainer, TrainConfig
 

@@ -1,8 +1,9 @@
 """The continual learner: a scenario's stages, one after another, resumable.
 
-Per stage: the method's hooks (prompts, W_Q/W_K extension, freezing, the teacher), training
-on the new skills' data mixed with the replay memory, exemplar selection into the memory,
-evaluation of every learned skill, and a checkpoint of the whole run. Training checkpoints
+Per stage: the method's plugins grow and freeze the model and keep a teacher, the stage
+trains on its skills' data (which replay mixes with its memory) and the plugins' losses,
+replay selects exemplars and EWC consolidates, every learned skill is evaluated, and the
+whole run is checkpointed. Training checkpoints
 itself inside a stage, so ``run(resume=True)`` continues from wherever the run stopped and
 reaches the results of an uninterrupted run with the same seed.
 
@@ -13,9 +14,10 @@ the same memory and results.
 
 Run folder::
 
-    run.pt, run.json  completed stages, the model, EWC state, results so far (data only,
-                      atomic; run.json describes it and holds its checksum)
-    memory_<k>/       the replay memory after k completed stages (the one run.pt names)
+    run.pt, run.json  completed stages, the model, each plugin's state (EWC's Fisher, the
+                      name of the replay memory), results so far (data only, atomic;
+                      run.json describes it and holds its checksum)
+    memory_<k>/       the replay plugin's memory after k completed stages (the one run.pt names)
     stage_<i>/trainer.pt   the resumable state of the stage in progress
     results.json      scenario, method, per-stage success and accounting, metrics
     .lock             held while a process works in the folder
@@ -28,6 +30,7 @@ an uninterrupted one.
 
 from __future__ import annotations
 
+import copy
 import json
 import shutil
 import time
@@ -38,14 +41,16 @@ from typing import Callable, Mapping, Optional
 import torch
 
 from .. import distributed as dist_utils
-from ..data.memory import MixedSampler, ReplayMemory
-from ..training.batches import DatasetSampler, to_policy_batch
 from ..files import DataFileError, atomic_write_text, folder_lock, load_tensors, save_described
-from ..training.checkpoint import build_policy, policy_state
+from ..objectives.action_loss import KeyframeActionLoss
+from ..data.batches import DatasetSampler
+from ..models.factory import build_policy, policy_state
+from ..training.checkpoint import load_policy
+from ..training.single import make_policy
 from ..training.trainer import StageTrainer, TrainConfig, seed_everything
-from .hooks import before_stage, count_parameters, make_teacher
 from .methods import Method
 from .metrics import compute_metrics
+from .plugins import StageContext
 from .scenario import Scenario
 
 Evaluator = Callable[[object, list], Mapping[str, float]]
@@ -61,7 +66,9 @@ class LearnerConfig:
     #: start from this trained policy checkpoint instead of a fresh model
     base_policy: Optional[str] = None
     seed: int = 0
+    #: batches of the stage's data for EWC's Fisher
     fisher_batches: int = 10
+    #: samples per forward pass when replay scores a skill's samples
     stats_batch: int = 8
     memory_capacity: int = 100_000
 
@@ -71,7 +78,15 @@ def stage_seed(seed: int, stage: int) -> int:
     return int(seed) * 1000 + int(stage)
 
 
+def count_parameters(module) -> tuple[int, int]:
+    params = list(module.parameters())
+    return sum(p.numel() for p in params if p.requires_grad), sum(p.numel() for p in params)
+
+
 class ContinualLearner:
+    """The stage loop as a template; the method's plugins fill it in (see
+    :mod:`imanip.continual.plugins.base` for the hooks and their order)."""
+
     def __init__(self, scenario: Scenario, method: Method, datasets: Mapping, evaluate: Evaluator,
                  out: str | Path, config: LearnerConfig = LearnerConfig(), logger=None, log: Callable = print):
         missing = [s for s in scenario.skills if s not in datasets]
@@ -89,9 +104,6 @@ class ContinualLearner:
 
     # -- pieces ---------------------------------------------------------------------------
     def _new_policy(self):
-        from ..training.checkpoint import load_policy
-        from ..training.single import make_policy
-
         bounds = self.datasets[self.scenario.skills[0]].meta.get("bounds")
         if self.config.base_policy:
             module, ckpt = load_policy(self.config.base_policy)
@@ -112,71 +124,26 @@ class ContinualLearner:
         steps = self.config.base_steps if (stage.index == 0 and self.config.base_steps is not None) else c.steps
         return replace(c, steps=steps, seed=stage_seed(self.config.seed, stage.index))
 
-    def _sampler(self, stage, memory: ReplayMemory, seed: int):
-        skills = stage.learned if self.method.joint else stage.new
-        new = DatasetSampler([self.datasets[s] for s in skills], seed=seed, skill_ids=[self.skill_ids[s] for s in skills])
-        if self.method.selector and len(memory) and not self.method.joint:
-            return MixedSampler(new, memory, self.method.memory_fraction)
-        return new
-
-    @torch.no_grad()
-    def sample_stats(self, module, skill: str):
-        """Per-sample action loss and policy features over a skill's whole dataset."""
-        from ..data.selectors import SampleStats
-        from ..objectives.action_loss import KeyframeActionLoss
-
-        ds = self.datasets[skill]
-        loss_fn = KeyframeActionLoss(module, reduction="none")
-        cfg = module.policy.config
-        module.eval()
-        losses, feats = [], []
-        n = len(ds)
-        for lo in range(0, n, self.config.stats_batch):
-            rows = ds.data[lo : lo + self.config.stats_batch]
-            rows = rows.exclude("index") if "index" in rows.keys() else rows
-            batch = to_policy_batch(rows, ds.instructions_for(rows.get("episode")), cfg.scene_bounds, cfg.voxel_size)
-            feats.append(module(batch.clone()).get("features").float())
-            out = loss_fn(batch)
-            losses.append(sum(v for k, v in out.items() if k.startswith("loss_")).float())
-        return SampleStats(
-            keyframe_idx=ds.data["keyframe_idx"][:].clone(), episode=ds.data["episode"][:].clone(),
-            loss=torch.cat(losses), features=torch.cat(feats),
-        )
-
-    def _select(self, module, stage, memory: ReplayMemory) -> None:
-        from ..data.selectors import make_selector
-
-        if not self.method.selector or self.method.joint:
-            return
-        selector = make_selector(self.method.selector, per_keyframe=self.method.per_keyframe,
-                                 seed=stage_seed(self.config.seed, stage.index))
-        for skill in stage.new:
-            idx = selector.select(self.sample_stats(module, skill)) if dist_utils.is_main() else None
-            idx = dist_utils.broadcast_object(idx)
-            ds = self.datasets[skill]
-            rows = ds.data[idx]
-            memory.add(rows, ds.instructions_for(rows.get("episode")), skill, self.skill_ids[skill])
+    def _hook(self, name: str, ctx: StageContext) -> None:
+        for plugin in self.plugins:
+            getattr(plugin, name)(ctx)
 
     # -- state ----------------------------------------------------------------------------
-    def _save_run(self, module, memory, ewc, results, completed: int) -> None:
+    def _save_run(self, module, results, completed: int) -> None:
         if not dist_utils.is_main():
             return
-        # The memory of k completed stages goes to its own folder, written before run.pt
-        # names it: a crash in between leaves run.pt pointing at the previous memory.
-        mem_name = f"memory_{completed}"
-        memory.save(self.out / mem_name)
-        method = asdict(self.method)
+        spec = self.method.spec()
+        plugins = {p.kind or type(p).__name__: p.save(self.out, completed) for p in self.plugins}
         policy = policy_state(module)
         save_described(
-            dict(completed=completed, policy=policy, ewc=ewc.state() if ewc else None,
-                 results=results, method=method, scenario=self.scenario.spec, memory=mem_name),
+            dict(completed=completed, policy=policy, plugins=plugins, results=results, method=spec,
+                 scenario=self.scenario.spec),
             self.out / "run.pt",
-            dict(kind="imanip.run", completed=completed, method=method, scenario=self.scenario.spec,
-                 memory=mem_name, policy_config=policy["config"], seed=self.config.seed),
+            dict(kind="imanip.run", completed=completed, method=spec, scenario=self.scenario.spec,
+                 policy_config=policy["config"], seed=self.config.seed),
         )
-        for old in self.out.glob("memory*"):
-            if old.is_dir() and old.name != mem_name:
-                shutil.rmtree(old, ignore_errors=True)
+        for p in self.plugins:
+            p.committed(self.out)
         self._write_results(results)
 
     def _results_doc(self, stages: list) -> dict:
@@ -193,6 +160,28 @@ class ContinualLearner:
         atomic_write_text(self.out / "results.json", json.dumps(doc, indent=1))
         return doc
 
+    def _resume(self, run_file: Path):
+        state = load_tensors(run_file, "run checkpoint")
+        needed = ("completed", "policy", "results", "method", "scenario", "plugins")
+        if not isinstance(state, dict) or any(k not in state for k in needed):
+            have = sorted(state) if isinstance(state, dict) else type(state).__name__
+            raise DataFileError(f"{run_file}: not a run checkpoint of this version (needs {list(needed)}, has {have}); "
+                                "start the run in a new folder")
+        spec = self.method.spec()
+        if state["scenario"] != self.scenario.spec or state["method"] != spec:
+            raise ValueError(
+                f"{run_file}: holds {state['method']['name']} {state['method'].get('plugins')} on {state['scenario']}, "
+                f"not {spec['name']} {spec['plugins']} on {self.scenario.spec}"
+            )
+        module = build_policy(state["policy"], str(run_file))
+        for p in self.plugins:
+            p.load(self.out, state["plugins"].get(p.kind or type(p).__name__))
+        completed = state["completed"]
+        for t in range(completed):  # a crash after a stage's end can leave its trainer state
+            shutil.rmtree(self.out / f"stage_{t}", ignore_errors=True)
+        self.log(f"resuming {self.method.name} on {self.scenario.spec}: {completed} stage(s) done")
+        return completed, state["results"], module
+
     # -- the loop -------------------------------------------------------------------------
     def run(self, resume: bool = False, stop_in_stage: Optional[tuple[int, int]] = None) -> dict:
         """Run every stage. ``stop_in_stage=(stage, steps)`` stops that stage after ``steps``
@@ -205,67 +194,43 @@ class ContinualLearner:
             return self._run(resume, stop_in_stage)
 
     def _run(self, resume: bool, stop_in_stage: Optional[tuple[int, int]]) -> dict:
-        from ..objectives.action_loss import KeyframeActionLoss
-        from ..objectives.distillation import DistillationLoss
-        from ..objectives.ewc import EWCPenalty, estimate_fisher
-        from ..objectives.lwf import LwFLoss
-
+        # The method's plugins are copied: their state belongs to this run.
+        self.plugins = [copy.deepcopy(p) for p in self.method.plugins]
+        for p in self.plugins:
+            p.start(self.config)
         run_file = self.out / "run.pt"
-        completed, results = 0, []
-        memory = ReplayMemory(self.config.memory_capacity, seed=self.config.seed)
-        module = None
-        ewc = None
+        completed, results, module = 0, [], None
         if run_file.exists():
             if not resume:
                 raise ValueError(f"{self.out} already holds a run: resume it (--resume) or choose another --out")
-            state = load_tensors(run_file, "run checkpoint")
-            needed = ("completed", "policy", "results", "method", "scenario")
-            if not isinstance(state, dict) or any(k not in state for k in needed):
-                raise DataFileError(f"{run_file}: not a run checkpoint (needs {list(needed)})")
-            if state["scenario"] != self.scenario.spec or state["method"]["name"] != self.method.name:
-                raise ValueError(
-                    f"{run_file}: holds {state['method']['name']} on {state['scenario']}, "
-                    f"not {self.method.name} on {self.scenario.spec}"
-                )
-            completed, results = state["completed"], state["results"]
-            module = build_policy(state["policy"], str(run_file))
-            mem_dir = self.out / state.get("memory", "memory")
-            if mem_dir.exists():
-                memory = ReplayMemory.load(mem_dir)
-            elif len(state["results"]) and state["results"][-1].get("memory"):
-                raise DataFileError(f"{run_file}: names the replay memory {mem_dir.name}/, which is missing")
-            if state.get("ewc"):
-                ewc = EWCPenalty(module, self.method.ewc_weight)
-                ewc.load(state["ewc"])
-            for t in range(completed):  # a crash after a stage's end can leave its trainer state
-                shutil.rmtree(self.out / f"stage_{t}", ignore_errors=True)
-            self.log(f"resuming {self.method.name} on {self.scenario.spec}: {completed} stage(s) done")
+            completed, results, module = self._resume(run_file)
         if module is None:
             module = self._new_policy()
         #: the policy being trained (after run(): the final one)
         self.module = module
-        if ewc is None and self.method.ewc_weight > 0:
-            ewc = EWCPenalty(module, self.method.ewc_weight)
 
         for stage in self.scenario.stages[completed:]:
             t0 = time.perf_counter()
             # Growth draws new prompts and W_Q/W_K columns from the process-wide generator.
             seed_everything(stage_seed(self.config.seed, stage.index))
-            teacher = make_teacher(module) if (self.method.needs_teacher and stage.index > 0) else None
-            before_stage(module, self.method, stage)
-            if ewc is not None:
-                ewc.module_ref[0] = module
             cfg = self._stage_config(stage)
-            losses = [KeyframeActionLoss(module)]
-            if teacher is not None and self.method.distill_weight > 0:
-                losses.append(DistillationLoss(teacher, self.method.distill_weight))
-            if teacher is not None and self.method.lwf_weight > 0:
-                losses.append(LwFLoss(teacher, self.method.lwf_weight))
-            if ewc is not None and ewc.fisher:
-                losses.append(ewc)
-            sampler = self._sampler(stage, memory, cfg.seed)
+            ctx = StageContext(module=module, stage=stage, datasets=self.datasets, skill_ids=self.skill_ids,
+                               config=self.config, train=cfg, out=self.out, log=self.log)
+            self._hook("before_stage", ctx)
+            self._hook("grow", ctx)
+            module.policy.freeze(list(module.policy.parameter_groups()), frozen=False)
+            self._hook("freeze_parameters", ctx)
+            skills = tuple(stage.new)
+            for p in self.plugins:
+                skills = tuple(p.training_skills(ctx, skills))
+            ctx.skills = skills
+            source = DatasetSampler([self.datasets[s] for s in skills], seed=cfg.seed,
+                                    skill_ids=[self.skill_ids[s] for s in skills])
+            for p in self.plugins:
+                source = p.batch_source(ctx, source)
+            losses = [KeyframeActionLoss(module)] + [loss for p in self.plugins for loss in p.losses(ctx)]
             stage_dir = self.out / f"stage_{stage.index}"
-            trainer = StageTrainer(module, losses, sampler, cfg, checkpoint=stage_dir / "trainer.pt",
+            trainer = StageTrainer(module, losses, source, cfg, checkpoint=stage_dir / "trainer.pt",
                                    logger=self.logger, tag=f"stage{stage.index}")
             trainable, total = count_parameters(module)
             self.log(f"stage {stage.index}: new {list(stage.new)}, {trainable}/{total} trainable parameters")
@@ -273,17 +238,7 @@ class ContinualLearner:
             result = trainer.fit(resume=True, stop_after=stop)
             if stop is not None and result.steps < cfg.steps:
                 return dict(stopped_at=(stage.index, result.steps))
-            self._select(module, stage, memory)
-            if ewc is not None:
-                skills = stage.learned if self.method.joint else stage.new
-                draw_sampler = DatasetSampler([self.datasets[s] for s in skills], seed=cfg.seed + 7)
-                c = module.policy.config
-
-                def draw():
-                    rows, texts = draw_sampler.draw(cfg.batch_size)
-                    return to_policy_batch(rows, texts, c.scene_bounds, c.voxel_size)
-
-                ewc.consolidate(estimate_fisher(module, KeyframeActionLoss(module), draw, self.config.fisher_batches))
+            self._hook("after_training", ctx)
             module.eval()
             success = None
             if dist_utils.is_main():
@@ -294,10 +249,12 @@ class ContinualLearner:
                 trainable_params=trainable, total_params=total, steps=result.steps,
                 steps_to_plateau=result.steps_to_plateau,
                 final_loss=None if result.final_loss != result.final_loss else result.final_loss,  # NaN: no steps
-                seconds=round(time.perf_counter() - t0, 2), memory=memory.counts(),
+                seconds=round(time.perf_counter() - t0, 2), memory={},
             )
+            for p in self.plugins:
+                record.update(p.stage_record(ctx))
             results.append(record)
-            self._save_run(module, memory, ewc, results, stage.index + 1)
+            self._save_run(module, results, stage.index + 1)
             dist_utils.barrier()
             if dist_utils.is_main():
                 shutil.rmtree(stage_dir, ignore_errors=True)
@@ -348,7 +305,7 @@ class ContinualLearner:
                 self.logger.log_scalar(f"summary/{key}", float(value), step=last)
         hparams = dict(scenario=self.scenario.spec, seed=self.config.seed, policy=self.config.policy,
                        base_steps=self.config.base_steps, base_policy=self.config.base_policy or "",
-                       **{f"method.{k}": v for k, v in asdict(self.method).items() if k != "extra"},
+                       **{f"method.{k}": v for k, v in self.method.options().items()},
                        **{f"train.{k}": v for k, v in asdict(self.config.train).items()})
         if hasattr(self.logger, "log_hparams"):
             self.logger.log_hparams({k: (v if isinstance(v, (int, float, str, bool)) else str(v))

@@ -1,81 +1,104 @@
-"""Continual methods as compositions: replay, expansion, freezing, regularisation.
+"""Continual methods as lists of plugins: replay, growth, freezing, regularisation.
 
-A :class:`Method` is plain data; the learner reads it stage by stage. Presets rebuild the
-paper's methods, and any field can be changed in a recipe::
+A :class:`Method` is a name and configured plugins (:mod:`imanip.continual.plugins`); the
+learner calls their hooks stage by stage. Presets rebuild the paper's methods and the usual
+baselines; options are changed by name, whichever plugin owns them::
 
-    m = imanip_method()                       # the paper's iManip
-    m = replace(m, selector="herding")        # ... with herding replay instead
+    m = preset("imanip")                       # the paper's iManip
+    m = m.configure(selector="herding")        # ... with herding replay instead
+    m = m.configure(distill_weight=0)          # ... without distillation (plugin removed)
+    m = Method("mine", (Replay("random"), MyPlugin(0.1)))   # a new method: plugins only
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-from typing import Optional
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
 
-from ..data.selectors import SELECTORS
-from ..models.policy import PARAMETER_GROUPS
+from .plugins import (
+    EWC, FREEZE_POLICIES, PLUGINS, Distillation, Extension, Freeze, JointTraining, LwF, Plugin, Prompts, Replay,
+)
 
-FREEZE_POLICIES = {
-    "none": (),
-    "encoder": ("encoder",),
-    "perceiver": ("perceiver",),
-    "decoder": ("decoder",),
-    # The paper's choice: train only the new prompts, the new W_Q/W_K columns and the decoder.
-    "encoder+perceiver": ("encoder", "perceiver", "prompts_old"),
-}
+#: values of a plugin's main option that mean "without this plugin"
+OFF = (None, 0, 0.0, "none", "", False)
 
 
 @dataclass(frozen=True)
 class Method:
     name: str
-    #: exemplar selector name (see imanip.data.selectors), None for no replay
-    selector: Optional[str] = None
-    per_keyframe: int = 2
-    memory_fraction: float = 0.5
-    #: train on every learned skill's full data (the joint upper bound)
-    joint: bool = False
-    #: per-skill action prompts of this length, None for none
-    prompt_length: Optional[int] = None
-    #: extra W_Q/W_K columns per incremental stage (0: none)
-    extend_dim: int = 0
-    #: a key of FREEZE_POLICIES or a tuple of parameter-group names, from the first incremental stage on
-    freeze: str | tuple = "none"
-    distill_weight: float = 0.0
-    lwf_weight: float = 0.0
-    ewc_weight: float = 0.0
-    extra: dict = field(default_factory=dict, compare=False)
+    plugins: tuple = ()
 
     def __post_init__(self):
-        # Checked when the method is made (or replace()d), not after a base stage has trained.
-        if self.selector is not None and self.selector not in SELECTORS:
-            raise ValueError(f"method {self.name}: unknown selector {self.selector!r}; "
-                             f"choose one of {sorted(SELECTORS)} or None")
-        self.freeze_groups()
-        if self.selector is not None and self.per_keyframe < 1:
-            raise ValueError(f"method {self.name}: per_keyframe must be >= 1 with replay, got {self.per_keyframe}")
-        if not 0.0 <= self.memory_fraction <= 1.0:
-            raise ValueError(f"method {self.name}: memory_fraction must lie in [0, 1], got {self.memory_fraction}")
-        if self.prompt_length is not None and self.prompt_length < 1:
-            raise ValueError(f"method {self.name}: prompt_length must be >= 1 or None, got {self.prompt_length}")
-        for key in ("extend_dim", "distill_weight", "lwf_weight", "ewc_weight"):
-            if getattr(self, key) < 0:
-                raise ValueError(f"method {self.name}: {key} must be >= 0, got {getattr(self, key)}")
+        plugins = tuple(self.plugins)
+        bad = [p for p in plugins if not isinstance(p, Plugin)]
+        if bad:
+            raise TypeError(f"method {self.name}: plugins must be Plugin instances, got {[type(p).__name__ for p in bad]}")
+        kinds = [p.kind for p in plugins if p.kind]
+        twice = sorted({k for k in kinds if kinds.count(k) > 1})
+        if twice:
+            raise ValueError(f"method {self.name}: plugin(s) {twice} given twice")
+        object.__setattr__(self, "plugins", plugins)
 
-    def freeze_groups(self) -> tuple[str, ...]:
-        if isinstance(self.freeze, str):
-            if self.freeze not in FREEZE_POLICIES:
-                raise ValueError(f"method {self.name}: unknown freezing policy {self.freeze!r}; "
-                                 f"choose one of {sorted(FREEZE_POLICIES)} or a tuple of group names")
-            return FREEZE_POLICIES[self.freeze]
-        unknown = [g for g in self.freeze if g not in PARAMETER_GROUPS]
-        if unknown:
-            raise ValueError(f"method {self.name}: unknown parameter group(s) {unknown} in freeze; "
-                             f"the groups are {list(PARAMETER_GROUPS)}")
-        return tuple(self.freeze)
+    def plugin(self, kind: str):
+        """The plugin of this ``kind``, or None."""
+        return next((p for p in self.plugins if p.kind == kind), None)
 
-    @property
-    def needs_teacher(self) -> bool:
-        return self.distill_weight > 0 or self.lwf_weight > 0
+    def option(self, name: str, default: Any = None) -> Any:
+        """An option's value, whichever plugin owns it (``default`` when none does)."""
+        for p in self.plugins:
+            if name in p.option_names():
+                return getattr(p, name)
+        return default
+
+    def options(self) -> dict:
+        """Every option of every plugin, by name (the method's flat view)."""
+        out = {}
+        for p in self.plugins:
+            out.update(p.options())
+        return out
+
+    def configure(self, **changes) -> "Method":
+        """A copy with options changed by name. A plugin's main option (``selector``,
+        ``distill_weight``, ``prompt_length``, ...) set to ``None``/0/"none" removes it, and set
+        on a method without it adds it with its other options at their defaults."""
+        plugins = list(self.plugins)
+        for key, value in changes.items():
+            if key == "name":
+                continue
+            owner = next((i for i, p in enumerate(plugins) if key in p.option_names()), None)
+            if owner is not None:
+                p = plugins[owner]
+                if key == p.main_option and _off(value):
+                    plugins.pop(owner)
+                else:
+                    plugins[owner] = dataclasses.replace(p, **{key: _as_option(value)})
+                continue
+            cls = next((c for c in PLUGINS.values() if c.main_option == key), None)
+            if cls is not None:
+                if not _off(value):
+                    plugins.append(cls(**{key: _as_option(value)}))
+                continue
+            owners = sorted(c.kind for c in PLUGINS.values() if key in c.option_names())
+            if owners:
+                raise ValueError(f"method {self.name}: option {key!r} belongs to the {'/'.join(owners)} plugin, which "
+                                 f"this method does not use (switch it on with "
+                                 f"{'/'.join(PLUGINS[o].main_option for o in owners)}=...)")
+            known = sorted({n for c in PLUGINS.values() for n in c.option_names()})
+            raise ValueError(f"method {self.name}: unknown option {key!r}; the options are {known}")
+        return Method(changes.get("name", self.name), tuple(plugins))
+
+    def spec(self) -> dict:
+        """Plain data: the name and every plugin with its options."""
+        return dict(name=self.name, plugins=[p.spec() for p in self.plugins])
+
+
+def _off(value) -> bool:
+    return any(value is v or (type(value) is type(v) and value == v) for v in OFF)
+
+
+def _as_option(value):
+    return tuple(value) if isinstance(value, list) else value
 
 
 def finetune() -> Method:
@@ -83,33 +106,31 @@ def finetune() -> Method:
 
 
 def joint() -> Method:
-    return Method("joint", joint=True)
+    return Method("joint", (JointTraining(),))
 
 
 def er() -> Method:
-    return Method("er", selector="random")
+    return Method("er", (Replay("random"),))
 
 
 def tib() -> Method:
     """The paper's traditional incremental baseline: herding replay (iCaRL) + distillation (EEIL)."""
-    return Method("tib", selector="herding", distill_weight=0.01)
+    return Method("tib", (Replay("herding"), Distillation(0.01)))
 
 
 def ewc() -> Method:
-    return Method("ewc", ewc_weight=100.0)
+    return Method("ewc", (EWC(100.0),))
 
 
 def lwf() -> Method:
-    return Method("lwf", lwf_weight=1.0)
+    return Method("lwf", (LwF(1.0),))
 
 
 def imanip_method() -> Method:
     """iManip: temporal replay (2 per keyframe), Extendable PerceiverIO (prompts 16, d_new 8),
     encoder and old PerceiverIO frozen, distillation with lambda_dis = 0.01."""
-    return Method(
-        "imanip", selector="temporal", per_keyframe=2, prompt_length=16, extend_dim=8,
-        freeze="encoder+perceiver", distill_weight=0.01,
-    )
+    return Method("imanip", (Replay("temporal", per_keyframe=2), Prompts(16), Extension(8),
+                             Freeze("encoder+perceiver"), Distillation(0.01)))
 
 
 def r1() -> Method:
@@ -117,11 +138,11 @@ def r1() -> Method:
 
 
 def r2() -> Method:
-    return Method("r2", selector="temporal")
+    return Method("r2", (Replay("temporal"),))
 
 
 def r3() -> Method:
-    return replace(imanip_method(), name="r3", distill_weight=0.0)
+    return imanip_method().configure(name="r3", distill_weight=0)
 
 
 PRESETS = {
@@ -134,3 +155,6 @@ def preset(name: str) -> Method:
     if name not in PRESETS:
         raise ValueError(f"unknown method {name!r}; choose one of {sorted(PRESETS)}")
     return PRESETS[name]()
+
+
+__all__ = ["Method", "PRESETS", "preset", "FREEZE_POLICIES"]

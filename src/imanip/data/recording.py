@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from ..observation import low_dim_vector, timestep_feature
 from .keyframes import discover_keyframes, merge_static_keyframes
 from .trajectory import DenseTrajectory
 
@@ -157,11 +158,8 @@ def build_samples(env, traj: DenseTrajectory, keyframes: list[int], targets: lis
         cam = env.render_camera()
         qpos = a["qpos"][frame]
         # The observation at `frame` has seen j keyframes pass, as the env's timestep counts them.
-        timestep = 1.0 - 2.0 * min(j, max_keyframes) / max(max_keyframes, 1)
-        low_dim = np.array(
-            [float(a["gripper_open"][frame]), qpos[-2], qpos[-1], *a["tcp_position"][frame], timestep],
-            dtype=np.float32,
-        )
+        low_dim = low_dim_vector(bool(a["gripper_open"][frame]), qpos[-2:], a["tcp_position"][frame],
+                                 timestep_feature(j, max_keyframes))
         pos = torch.as_tensor(position, dtype=torch.float32)
         quat = torch.as_tensor(quaternion, dtype=torch.float32)
         rows.append(
@@ -173,7 +171,7 @@ def build_samples(env, traj: DenseTrajectory, keyframes: list[int], targets: lis
                             "depth": cam["depth"],
                             "intrinsics": cam["intrinsics"],
                             "extrinsics": cam["extrinsics"],
-                            "low_dim": torch.from_numpy(low_dim),
+                            "low_dim": low_dim,
                         },
                         [],
                     ),

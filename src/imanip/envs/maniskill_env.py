@@ -32,13 +32,13 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
+from ..observation import LOW_DIM, low_dim_vector, timestep_feature
 from .camera import CameraSpec, depth_to_points
 from .executor import GRIPPER_CLOSED, GRIPPER_OPEN, KeyframeExecutor
 from .geometry import to_numpy as _np
 from .scene import SceneBounds
 
 KEYFRAME_ACTION_DIM = 9
-LOW_DIM = 7
 
 # Instructions for ManiSkill's stock tasks; skills of our suite carry their own.
 STOCK_INSTRUCTIONS = {
@@ -247,10 +247,7 @@ class ManiSkillEnv(EnvBase):
         qpos = _first(agent.robot.get_qpos())
         tcp = _first(agent.tcp.pose.p)
         horizon = self.max_keyframes if self.action_mode == "keyframe" else self.max_steps
-        # PerAct's timestep feature: 1 at the start of an episode, -1 at its limit.
-        timestep = 1.0 - 2.0 * min(self._t, horizon) / max(horizon, 1)
-        openness = 1.0 if self._gripper > 0 else 0.0
-        return torch.tensor([openness, qpos[-2], qpos[-1], *tcp, timestep], dtype=torch.float32)
+        return low_dim_vector(self._gripper > 0, qpos[-2:], tcp, timestep_feature(self._t, horizon))
 
     def _meta(self) -> dict:
         base = self.base

@@ -23,7 +23,7 @@ def action_match(module, dataset, batch: int = 8) -> dict:
     ``collision``, ``all`` (all four), plus ``position_error_m`` (mean distance of the
     decoded position to the keyframe's) and ``samples``."""
     from ..models.actions import decode_action
-    from ..training.batches import to_policy_batch
+    from ..data.batches import to_policy_batch
 
     cfg = module.policy.config
     was_training = module.training

@@ -40,7 +40,7 @@ def same_keyframe(a: torch.Tensor, b: torch.Tensor, pos_tol: float = 0.005, rot_
 def policy_action(module, obs: TensorDict) -> torch.Tensor:
     """One environment observation (no batch dim) -> a (9,) keyframe action."""
     from ..models.actions import as_env_action, decode_action
-    from ..training.batches import to_policy_batch
+    from ..data.batches import to_policy_batch
 
     cfg = module.policy.config
     sample = TensorDict(
@@ -114,7 +114,7 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
 def _worker(policy_state, skill, indices, max_keyframes, seed_base, executor_kwargs=None):
     import os
 
-    from ..training.checkpoint import build_policy
+    from ..models.factory import build_policy
 
     # Each worker is one of the machine's cores: no intra-op threads fighting each other.
     torch.set_num_threads(1)
@@ -176,7 +176,7 @@ def evaluate_skills(
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        from ..training.checkpoint import policy_state
+        from ..models.factory import policy_state
 
         state = policy_state(module)
         chunks = [(s, list(range(episodes))[w::workers]) for s in skills for w in range(workers)]

@@ -8,64 +8,108 @@ translation and rotation heads, absolute error for the gripper and collision hea
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 
-def gt_probabilities(td: TensorDictBase, prefix: str) -> dict[str, torch.Tensor]:
+@dataclass
+class TargetKeys:
+    """Where a batch holds the demonstrated action (the keys the teacher losses read)."""
+
+    trans_idx: NestedKey = ("action", "trans_idx")
+    rot_idx: NestedKey = ("action", "rot_idx")
+    grip: NestedKey = ("action", "grip")
+    collision: NestedKey = ("action", "collision")
+
+
+def gt_probabilities(td: TensorDictBase, prefix: str, keys: TargetKeys = TargetKeys()) -> dict[str, torch.Tensor]:
     """Softmax probability of the ground-truth action under each head, per sample."""
+    from ..models.voxelizer import gather_voxels
+
     trans = td.get((prefix, "trans"))
-    b, v = trans.shape[0], trans.shape[1]
-    idx = td.get(("action", "trans_idx")).long()
-    flat = (idx[:, 0] * v + idx[:, 1]) * v + idx[:, 2]
-    p_trans = torch.softmax(trans.reshape(b, -1).float(), dim=-1).gather(1, flat[:, None]).squeeze(1)
+    b = trans.shape[0]
+    probs = torch.softmax(trans.reshape(b, -1).float(), dim=-1).reshape(b, 1, *trans.shape[1:])
+    p_trans = gather_voxels(probs, td.get(keys.trans_idx).long())[:, 0]
     rot = torch.softmax(td.get((prefix, "rot")).float(), dim=-1)
-    p_rot = rot.gather(2, td.get(("action", "rot_idx")).long()[..., None]).squeeze(-1)  # (B, 3)
+    p_rot = rot.gather(2, td.get(keys.rot_idx).long()[..., None]).squeeze(-1)  # (B, 3)
     out = {"trans": p_trans, "rot": p_rot}
-    for head, key in (("grip", "grip"), ("collision", "collision")):
+    for head, key in (("grip", keys.grip), ("collision", keys.collision)):
         p = torch.softmax(td.get((prefix, head)).float(), dim=-1)
-        out[head] = p.gather(1, td.get(("action", key)).long().reshape(b, 1)).squeeze(1)
+        out[head] = p.gather(1, td.get(key).long().reshape(b, 1)).squeeze(1)
     return out
 
 
-class DistillationLoss(LossModule):
-    """``loss_distill = weight * (MSE_trans + MSE_rot + L1_grip + L1_collision)``.
+class TeacherLoss(LossModule):
+    """A loss comparing a student's outputs with a frozen teacher's on the same batch.
 
-    Call after the action loss (which writes the student's logits under ``("q", ...)``).
+    The keys it reads are declared (``_AcceptedKeys``, changed with ``set_keys``); with a
+    ``student`` it runs the student itself when no earlier loss has written the student's
+    outputs, so it works before or after the action loss.
     """
 
-    def __init__(self, teacher, weight: float = 0.01, student_prefix: str = "q"):
+    @dataclass
+    class _AcceptedKeys(TargetKeys):
+        student: NestedKey = "q"
+        teacher: NestedKey = "teacher_q"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(self, teacher, weight: float, student=None):
         super().__init__()
         self.teacher = teacher
-        self.teacher_prefix = teacher.q_keys["trans"][0]
-        if self.teacher_prefix == student_prefix:
-            raise ValueError("DistillationLoss: the teacher must write under another prefix than the student")
         self.weight = float(weight)
-        self.student_prefix = student_prefix
+        # Not a submodule: the student's parameters belong to the policy being trained.
+        self._student = [student]
+        self.set_keys(teacher=teacher.q_keys["trans"][0])
+        if self.tensor_keys.teacher == self.tensor_keys.student:
+            raise ValueError(f"{type(self).__name__}: the teacher must write under another prefix than the student")
         for p in self.teacher.parameters():
             p.requires_grad_(False)
 
-    def forward(self, td: TensorDictBase) -> TensorDict:
-        if (self.student_prefix, "trans") not in td.keys(include_nested=True):
-            raise ValueError("DistillationLoss: run the action loss (the student) on the batch first")
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def _outputs(self, td: TensorDictBase) -> tuple[str, str]:
+        s, t = self.tensor_keys.student, self.tensor_keys.teacher
+        if (s, "trans") not in td.keys(include_nested=True):
+            if self._student[0] is None:
+                raise ValueError(f"{type(self).__name__}: the batch has no student outputs under {s!r}; "
+                                 "give the loss the student, or run the action loss first")
+            self._student[0](td)
         self.teacher.eval()
         with torch.no_grad():
             self.teacher(td)
-        old = gt_probabilities(td, self.teacher_prefix)
-        new = gt_probabilities(td, self.student_prefix)
+        return s, t
+
+
+class DistillationLoss(TeacherLoss):
+    """``loss_distill = weight * (MSE_trans + MSE_rot + L1_grip + L1_collision [+ L1_offset])``."""
+
+    def __init__(self, teacher, weight: float = 0.01, student=None):
+        super().__init__(teacher, weight, student)
+
+    def forward(self, td: TensorDictBase) -> TensorDict:
+        s, t = self._outputs(td)
+        keys = self.tensor_keys
+        old = gt_probabilities(td, t, keys)
+        new = gt_probabilities(td, s, keys)
         loss = (
             torch.mean((old["trans"] - new["trans"]) ** 2)
             + torch.mean((old["rot"] - new["rot"]) ** 2)
             + torch.mean(torch.abs(old["grip"] - new["grip"]))
             + torch.mean(torch.abs(old["collision"] - new["collision"]))
         )
-        keys = td.keys(include_nested=True)
-        if (self.teacher_prefix, "offset") in keys and (self.student_prefix, "offset") in keys:
+        present = td.keys(include_nested=True)
+        if (t, "offset") in present and (s, "offset") in present:
             from ..models.voxelizer import gather_voxels
 
-            idx = td.get(("action", "trans_idx")).long()
-            old_off = gather_voxels(td.get((self.teacher_prefix, "offset")).float(), idx)
-            new_off = gather_voxels(td.get((self.student_prefix, "offset")).float(), idx)
+            idx = td.get(keys.trans_idx).long()
+            old_off = gather_voxels(td.get((t, "offset")).float(), idx)
+            new_off = gather_voxels(td.get((s, "offset")).float(), idx)
             loss = loss + torch.mean(torch.abs(old_off - new_off))
         return TensorDict({"loss_distill": self.weight * loss}, [])

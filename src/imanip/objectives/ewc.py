@@ -29,27 +29,38 @@ def estimate_fisher(module, action_loss, draw: Callable[[], TensorDictBase], bat
 
 
 class EWCPenalty(LossModule):
-    """``loss_ewc = weight / 2 * sum_i F_i (theta_i - theta*_i)^2`` over anchored parameters."""
+    """``loss_ewc = weight / 2 * sum_i F_i (theta_i - theta*_i)^2`` over anchored parameters.
 
-    def __init__(self, module, weight: float = 100.0):
+    ``fisher`` and ``anchor`` (parameter name -> tensor) may be given, or accumulated with
+    :meth:`consolidate`; parameters the model gained after anchoring (a grown W_Q/W_K, new
+    prompts) are not in the anchor and so are free.
+    """
+
+    def __init__(self, module, weight: float = 100.0, fisher: Dict[str, torch.Tensor] | None = None,
+                 anchor: Dict[str, torch.Tensor] | None = None):
         super().__init__()
-        self.module_ref = [module]  # not a submodule: its parameters belong to the policy
+        # Not a submodule: the parameters belong to the policy (and to its optimiser).
+        self._module = [module]
         self.weight = float(weight)
-        self.fisher: Dict[str, torch.Tensor] = {}
-        self.anchor: Dict[str, torch.Tensor] = {}
+        self.fisher: Dict[str, torch.Tensor] = dict(fisher or {})
+        self.anchor: Dict[str, torch.Tensor] = dict(anchor or {})
+        if set(self.fisher) != set(self.anchor):
+            raise ValueError("EWCPenalty: fisher and anchor must name the same parameters")
+
+    @property
+    def module(self):
+        return self._module[0]
 
     def consolidate(self, fisher: Dict[str, torch.Tensor]) -> None:
         """Add a stage's Fisher and anchor the current weights."""
-        module = self.module_ref[0]
-        for n, p in module.named_parameters():
+        for n, p in self.module.named_parameters():
             if n in fisher:
                 self.fisher[n] = self.fisher.get(n, torch.zeros_like(p)) + fisher[n]
                 self.anchor[n] = p.detach().clone()
 
     def forward(self, td: TensorDictBase) -> TensorDict:
-        module = self.module_ref[0]
         loss = torch.zeros(())
-        for n, p in module.named_parameters():
+        for n, p in self.module.named_parameters():
             if n in self.fisher and p.requires_grad and p.shape == self.anchor[n].shape:
                 loss = loss + (self.fisher[n] * (p - self.anchor[n]) ** 2).sum()
         return TensorDict({"loss_ewc": 0.5 * self.weight * loss}, [])

@@ -1,6 +1,6 @@
 """Training one stage: batches from keyframe datasets, optimisation, checkpoints."""
 
-from .batches import DatasetSampler, to_policy_batch
+from ..data.batches import DatasetSampler, to_policy_batch
 from .checkpoint import load_policy, save_policy
 from .trainer import StageTrainer, TrainConfig, steps_to_plateau
 

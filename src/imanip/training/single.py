@@ -7,7 +7,8 @@ from pathlib import Path
 
 import torch
 
-from .batches import DatasetSampler
+from ..models import factory
+from ..data.batches import DatasetSampler
 from .checkpoint import save_policy
 from .trainer import StageTrainer, TrainConfig
 
@@ -23,22 +24,10 @@ def proprio_sample(datasets) -> torch.Tensor:
 
 
 def make_policy(config: str = "cpu", bounds=None, seed: int = 0, datasets=None, **overrides):
-    """A fresh policy module; with ``datasets``, its proprio standardisation is fitted to them."""
-    from ..envs.maniskill_env import LOW_DIM
-    from ..models.config import PolicyConfig
-    from ..models.policy import VoxelPolicy, VoxelPolicyModule
-
-    if config not in ("cpu", "paper"):
-        raise ValueError(f"policy config must be 'cpu' or 'paper', got {config!r}")
-    factory = PolicyConfig.cpu if config == "cpu" else PolicyConfig.paper
-    overrides = dict(dict(proprio_dim=LOW_DIM), **overrides)
-    if bounds is not None:
-        overrides["scene_bounds"] = tuple(bounds)
-    torch.manual_seed(seed)
-    policy = VoxelPolicy(factory(**overrides))
-    if datasets:
-        policy.fit_proprio_stats(proprio_sample(datasets))
-    return VoxelPolicyModule(policy)
+    """A fresh policy module (:func:`imanip.models.factory.make_policy`); with ``datasets``,
+    its proprio standardisation is fitted to their samples."""
+    return factory.make_policy(config, bounds, seed, proprio=proprio_sample(datasets) if datasets else None,
+                               **overrides)
 
 
 #: what ``train_policy`` writes into its ``out`` folder (all ``--overwrite`` deletes)

@@ -26,7 +26,8 @@ import numpy as np
 import torch
 
 from .. import distributed as dist_utils
-from .batches import to_policy_batch
+from ..observation import TCP_SLICE
+from ..data.batches import to_policy_batch
 from ..files import DataFileError, load_tensors, save_described
 from .checkpoint import policy_state
 
@@ -53,7 +54,7 @@ class TrainConfig:
     #: the network to read the rotation off the whole cloud. Translation only by default.
     max_yaw_deg: float = 0.0
     #: where ManiSkillEnv's low_dim keeps the end-effector xyz (moved with the scene); None: nowhere
-    low_dim_position: Optional[tuple] = (3, 6)
+    low_dim_position: Optional[tuple] = TCP_SLICE
     log_every: int = 25
     checkpoint_every: int = 250
     seed: int = 0

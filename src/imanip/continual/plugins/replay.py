@@ -1,0 +1,118 @@
+"""Replay: after each stage, keep exemplars of its skills; later stages mix them into batches.
+
+The exemplars are chosen by a selector (:mod:`imanip.data.selectors`: temporal, herding,
+hard, random, episode, reservoir) from per-sample statistics of the trained policy, of
+which only those the selector ``needs`` are computed. The memory is a TensorDict replay
+buffer (:class:`~imanip.data.memory.ReplayMemory`) saved in ``RUN/memory_<k>/`` beside the run
+checkpoint.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar, Optional
+
+import torch
+
+from ... import distributed as dist_utils
+from ...data.memory import MixedSampler, ReplayMemory
+from ...data.selectors import SELECTORS, SampleStats, make_selector
+from ...files import DataFileError
+from ...objectives.action_loss import KeyframeActionLoss
+from ...data.batches import to_policy_batch
+from .base import Plugin, StageContext
+
+
+@dataclass
+class Replay(Plugin):
+    kind: ClassVar[str] = "replay"
+    main_option: ClassVar[str] = "selector"
+
+    #: exemplar selector name (see :data:`imanip.data.selectors.SELECTORS`)
+    selector: str = "temporal"
+    #: exemplars per keyframe index of each skill
+    per_keyframe: int = 2
+    #: share of each batch drawn from the memory
+    memory_fraction: float = 0.5
+
+    def __post_init__(self):
+        if self.selector not in SELECTORS:
+            raise ValueError(f"replay: unknown selector {self.selector!r}; choose one of {sorted(SELECTORS)} or None")
+        if self.per_keyframe < 1:
+            raise ValueError(f"replay: per_keyframe must be >= 1, got {self.per_keyframe}")
+        if not 0.0 <= self.memory_fraction <= 1.0:
+            raise ValueError(f"replay: memory_fraction must lie in [0, 1], got {self.memory_fraction}")
+
+    def start(self, config) -> None:
+        self.memory = ReplayMemory(config.memory_capacity, seed=config.seed)
+        self._stats_batch = int(config.stats_batch)
+        self._saved: Optional[str] = None
+
+    def batch_source(self, ctx: StageContext, source):
+        if len(self.memory):
+            return MixedSampler(source, self.memory, self.memory_fraction)
+        return source
+
+    def after_training(self, ctx: StageContext) -> None:
+        selector = make_selector(self.selector, per_keyframe=self.per_keyframe, seed=ctx.seed)
+        for skill in ctx.stage.new:
+            stats = sample_stats(ctx.module, ctx.datasets[skill], self._stats_batch, needs=selector.needs)
+            idx = selector.select(stats) if dist_utils.is_main() else None
+            idx = dist_utils.broadcast_object(idx)
+            ds = ctx.datasets[skill]
+            rows = ds.data[idx]
+            self.memory.add(rows, ds.instructions_for(rows.get("episode")), skill, ctx.skill_ids[skill])
+
+    def stage_record(self, ctx: StageContext) -> dict:
+        return dict(memory=self.memory.counts())
+
+    # The memory of k completed stages goes to its own folder, written before run.pt names
+    # it: a crash in between leaves run.pt pointing at the previous memory.
+    def save(self, run_dir: Path, completed: int) -> dict:
+        name = f"memory_{completed}"
+        self.memory.save(Path(run_dir) / name)
+        self._saved = name
+        return dict(memory=name, size=len(self.memory))
+
+    def load(self, run_dir: Path, state: Optional[dict]) -> None:
+        if not state:
+            return
+        folder = Path(run_dir) / state["memory"]
+        if not folder.exists():
+            if state.get("size"):
+                raise DataFileError(f"{run_dir}/run.pt: names the replay memory {folder.name}/, which is missing")
+            return
+        self.memory = ReplayMemory.load(folder)
+        self._saved = folder.name
+
+    def committed(self, run_dir: Path) -> None:
+        for old in Path(run_dir).glob("memory*"):
+            if old.is_dir() and old.name != self._saved:
+                shutil.rmtree(old, ignore_errors=True)
+
+
+@torch.no_grad()
+def sample_stats(module, dataset, batch_size: int = 8, needs: tuple = ("loss", "features")) -> SampleStats:
+    """Per-sample action loss and pooled policy features over a skill's whole dataset
+    (only those in ``needs``; the model runs once per batch either way)."""
+    keyframe_idx = dataset.data["keyframe_idx"][:].clone()
+    episode = dataset.data["episode"][:].clone()
+    if not needs:
+        return SampleStats(keyframe_idx=keyframe_idx, episode=episode)
+    loss_fn = KeyframeActionLoss(module, reduction="none")
+    cfg = module.policy.config
+    module.eval()
+    losses, feats = [], []
+    for lo in range(0, len(dataset), batch_size):
+        rows = dataset.data[lo : lo + batch_size]
+        rows = rows.exclude("index") if "index" in rows.keys() else rows
+        batch = to_policy_batch(rows, dataset.instructions_for(rows.get("episode")), cfg.scene_bounds, cfg.voxel_size)
+        if "features" in needs:
+            feats.append(module(batch.clone()).get("features").float())
+        if "loss" in needs:
+            out = loss_fn(batch)
+            losses.append(sum(v for k, v in out.items() if k.startswith("loss_")).float())
+    return SampleStats(keyframe_idx=keyframe_idx, episode=episode,
+                       loss=torch.cat(losses) if losses else None, features=torch.cat(feats) if feats else None)
