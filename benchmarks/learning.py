@@ -5,7 +5,7 @@
         --eval-at 500,1000,1500 --heldout-demos 5 --episodes 10
 
 It trains the policy with the project's own trainer (``StageTrainer``, keyframe-balanced
-``DatasetSampler``, ``KeyframeActionLoss``, SE(3) augmentation unless ``--no-augment``)
+``KeyframeBatches``, ``KeyframeActionLoss``, SE(3) augmentation unless ``--no-augment``)
 and prints, one JSON object per line:
 
 * ``{"curve": ...}`` every ``--log-every`` steps: wall seconds of training, the mean loss
@@ -158,7 +158,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     from imanip.objectives.action_loss import KeyframeActionLoss
-    from imanip.data.batches import DatasetSampler
+    from imanip.data.batches import KeyframeBatches
     from imanip.training.checkpoint import save_policy
     from imanip.training.single import make_policy
     from imanip.training.trainer import StageTrainer, TrainConfig
@@ -175,8 +175,9 @@ def main(argv=None) -> int:
     )
     curve, evals = [], []
     trainer = StageTrainer(
-        module, [KeyframeActionLoss(module)], DatasetSampler(train_sets, seed=args.seed, balance=args.balance,
-                                                       keyframe_share=args.keyframe_share), cfg,
+        module, [KeyframeActionLoss(module)],
+        KeyframeBatches.from_datasets(train_sets, seed=args.seed, balance=args.balance, keyframe_share=args.keyframe_share),
+        cfg,
         checkpoint=args.checkpoint or None, extra_state=lambda: dict(curve=curve, evals=evals),
     )
     train_s = 0.0

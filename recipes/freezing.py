@@ -6,13 +6,10 @@ choice). Each run's report lists trainable/total parameters, steps to plateau an
     imanip run recipes/freezing.py --set budget=cpu
 """
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _budgets import BUDGETS  # noqa: E402
-
-from imanip.experiment import EXPERIMENT_KEYS, run_experiment  # noqa: E402
+from imanip.experiment import EXPERIMENT_KEYS, run_experiment
+from imanip.experiment_config import STUDY_BUDGETS as BUDGETS
 
 CONFIG = dict(EXPERIMENT_KEYS, scenario="B5-1N1", methods=["imanip"],
               policies=["none", "encoder", "perceiver", "decoder", "encoder+perceiver"])

@@ -4,13 +4,10 @@ action-prompt length, lambda_dis and d_new, one at a time around the paper's val
     imanip run recipes/hyperparameters.py --set budget=cpu [--set sweep=prompt_length]
 """
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _budgets import BUDGETS  # noqa: E402
-
-from imanip.experiment import EXPERIMENT_KEYS, run_experiment  # noqa: E402
+from imanip.experiment import EXPERIMENT_KEYS, run_experiment
+from imanip.experiment_config import STUDY_BUDGETS as BUDGETS
 
 SWEEPS = {
     "per_keyframe": [1, 2, 4, 8],

@@ -3,13 +3,8 @@
     imanip run recipes/main_table.py --set budget=cpu [--set seeds=0,1]
 """
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).parent))
-from _budgets import BUDGETS  # noqa: E402
-
-from imanip.experiment import EXPERIMENT_KEYS, run_experiment  # noqa: E402
+from imanip.experiment import EXPERIMENT_KEYS, run_experiment
+from imanip.experiment_config import STUDY_BUDGETS as BUDGETS
 
 CONFIG = dict(EXPERIMENT_KEYS, scenario="B5-5N1", methods=["finetune", "tib", "imanip", "joint"])
 

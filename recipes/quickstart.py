@@ -12,6 +12,7 @@ minutes (CI); ``budget=paper`` uses the paper's settings.
 """
 
 from imanip.experiment import EXPERIMENT_KEYS, run_experiment
+from imanip.experiment_config import SMOKE_BUDGET
 
 CONFIG = dict(
     EXPERIMENT_KEYS,
@@ -21,7 +22,7 @@ CONFIG = dict(
 )
 
 BUDGETS = {
-    "smoke": dict(demos=1, base_steps=10, steps=5, batch_size=2, warmup_steps=2, episodes=1, max_keyframes=4),
+    "smoke": SMOKE_BUDGET,
     "cpu": dict(demos=20, base_steps=2500, steps=800, batch_size=4, warmup_steps=200, episodes=10),
     "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper"),
 }

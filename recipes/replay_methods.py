@@ -5,13 +5,10 @@ Each keeps the same memory size (2 exemplars per keyframe index of each old skil
     imanip run recipes/replay_methods.py --set budget=cpu
 """
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _budgets import BUDGETS  # noqa: E402
-
-from imanip.experiment import EXPERIMENT_KEYS, run_experiment  # noqa: E402
+from imanip.experiment import EXPERIMENT_KEYS, run_experiment
+from imanip.experiment_config import STUDY_BUDGETS as BUDGETS
 
 CONFIG = dict(EXPERIMENT_KEYS, scenario="B5-1N1", methods=["imanip"],
               selectors=["herding", "hard", "episode", "random", "temporal"])

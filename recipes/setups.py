@@ -3,13 +3,10 @@
     imanip run recipes/setups.py --set budget=cpu [--set methods=tib,imanip]
 """
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _budgets import BUDGETS  # noqa: E402
-
-from imanip.experiment import EXPERIMENT_KEYS, run_experiment  # noqa: E402
+from imanip.experiment import EXPERIMENT_KEYS, run_experiment
+from imanip.experiment_config import STUDY_BUDGETS as BUDGETS
 
 CONFIG = dict(EXPERIMENT_KEYS, methods=["imanip"], scenarios=["B5-1N5", "B2-4N2", "B3-2N3"])
 

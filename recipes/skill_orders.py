@@ -5,13 +5,10 @@ The horizon class of each skill comes from its measured mean keyframes (``imanip
     imanip run recipes/skill_orders.py --set budget=cpu
 """
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _budgets import BUDGETS  # noqa: E402
-
-from imanip.experiment import EXPERIMENT_KEYS, run_experiment  # noqa: E402
+from imanip.experiment import EXPERIMENT_KEYS, run_experiment
+from imanip.experiment_config import STUDY_BUDGETS as BUDGETS
 
 CONFIG = dict(EXPERIMENT_KEYS, scenario="B5-5N1", methods=["imanip"], orders=["short", "medium", "long"])
 

@@ -307,6 +307,8 @@ def _cmd_report(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="imanip", description="Skill-incremental learning for robotic manipulation")
     parser.add_argument("--verbose", action="store_true", help="show the libraries' INFO logging")
+    parser.add_argument("--suite-package", default=None, metavar="PKG",
+                        help="the skill suite package (default: imanip_envs, loaded when first needed)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("doctor", help="check versions, the Vulkan render device and CUDA")
@@ -414,6 +416,10 @@ def main(argv=None) -> int:
     from .files import DataFileError, FolderLocked
 
     try:
+        if args.suite_package:
+            from .registry import use_suite
+
+            use_suite(args.suite_package)
         return int(args.func(args) or 0)
     except (DataFileError, FolderLocked, FileExistsError, FileNotFoundError, ValueError, KeyError) as exc:
         # Bad input reaches here from any command: one line, never a traceback.

@@ -12,41 +12,7 @@ import sys
 from pathlib import Path
 from typing import Optional
 
-#: keys every experiment understands (recipes add their own defaults on top)
-EXPERIMENT_KEYS = dict(
-    budget="cpu",
-    scenario="B5-5N1",
-    suite="paper",
-    skills=[],  # overrides the suite's order when given
-    methods=["imanip"],
-    seeds=[0],
-    demos=20,
-    steps=1000,
-    base_steps=2000,
-    batch_size=4,
-    lr=1e-3,
-    warmup_steps=100,
-    augment=True,
-    episodes=25,
-    max_keyframes=25,
-    policy="cpu",
-    # a policy.pt trained on the base skills (`imanip train`): every method starts from it,
-    # and base_steps=0 skips base training (the methods then differ only from stage 1 on)
-    base_policy="",
-    data_dir="runs/data",
-    logger="csv",
-    per_keyframe=-1,  # -1: the method's own value; the same for the keys below
-    prompt_length=-1,
-    extend_dim=-1,
-    distill_weight=-1.0,
-    memory_fraction=-1.0,
-    selector="",
-    freeze="",
-    # replace this experiment's earlier runs in --out (never anything else there)
-    overwrite=False,
-    # rollout videos per skill per stage (RUN/videos/, and the logger)
-    videos=0,
-)
+from .experiment_config import EXPERIMENT_KEYS, ExperimentConfig  # noqa: F401 (EXPERIMENT_KEYS: for recipes)
 
 
 def log(msg: str) -> None:
@@ -161,50 +127,40 @@ def make_logger(kind: str, out: Path, name: str):
         raise ValueError(f"logger {kind!r} is not installed ({exc}); pip install 'imanip[logging]'") from exc
 
 
-def method_from(cfg: dict, name: str):
-    """The preset ``name`` with the experiment's method options applied (checked now, not mid-run)."""
-    from .continual.methods import preset
+def method_from(cfg, name: str):
+    """The preset ``name`` with the experiment's method options applied (checked now, not mid-run).
 
-    changes = {}
-    for key in ("per_keyframe", "prompt_length", "extend_dim"):
-        if cfg.get(key, -1) >= 0:
-            changes[key] = int(cfg[key])
-    for key in ("distill_weight", "memory_fraction"):
-        if cfg.get(key, -1) >= 0:
-            changes[key] = float(cfg[key])
-    if cfg.get("selector"):
-        changes["selector"] = cfg["selector"]
-    if cfg.get("freeze"):
-        changes["freeze"] = cfg["freeze"] if "," not in cfg["freeze"] else tuple(cfg["freeze"].split(","))
+    An experiment's options apply to every method it runs: a plugin's own options (say
+    ``per_keyframe``) only to the methods that have the plugin; main options switch it on."""
+    from .continual.methods import preset
     from .continual.plugins import PLUGINS
 
+    changes = ExperimentConfig.from_dict(cfg).method_options()
     method = preset(name)
-    # An experiment's options apply to every method it runs: a plugin's own options (say
-    # per_keyframe) only to the methods that have the plugin; main options switch it on.
     mains = {c.main_option for c in PLUGINS.values()}
     present = method.options()
     return method.configure(**{k: v for k, v in changes.items() if k in mains or k in present})
 
 
-def skill_order(cfg: dict) -> list[str]:
-    import imanip_envs
-    from imanip_envs.suites import SUITES
-
+def skill_order(cfg) -> list[str]:
+    """The experiment's skills in order: its ``skills``, else its suite's (a registered
+    suite name or a suite JSON file), each checked against the registered skills."""
+    from .registry import skills
     from .suite import Suite
 
-    if cfg.get("skills"):
-        order = list(cfg["skills"])
+    get = cfg.get if isinstance(cfg, dict) else (lambda k, d=None: getattr(cfg, k, d))
+    suites = skills().suites
+    if get("skills"):
+        order = list(get("skills"))
     else:
-        suite = cfg.get("suite", "paper")
-        if suite in SUITES:
-            order = list(SUITES[suite].skills)
+        suite = get("suite", "paper")
+        if suite in suites:
+            order = list(suites[suite].skills)
         elif Path(suite).is_file():
             order = list(Suite.from_json(suite).skills)
         else:
-            raise ValueError(f"suite {suite!r}: not a known suite ({sorted(SUITES)}) nor a JSON file")
-    unknown = [s for s in order if s not in imanip_envs.SKILLS]
-    if unknown:
-        raise ValueError(f"skills {unknown} are not in the suite; known: {sorted(imanip_envs.SKILLS)}")
+            raise ValueError(f"suite {suite!r}: not a known suite ({sorted(suites)}) nor a JSON file")
+    skills().check(order)
     return order
 
 
@@ -220,8 +176,9 @@ def finish_run(doc: dict, run_dir: Path) -> Path:
     return report
 
 
-def run_experiment(cfg: dict, out: str | Path, resume: bool = False, overwrite: bool = False) -> list[dict]:
-    """Run every method x seed of ``cfg`` on its scenario; returns the runs' results.
+def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool = False) -> list[dict]:
+    """Run every method x seed of ``cfg`` (an :class:`ExperimentConfig` or its dict) on its
+    scenario; returns the runs' results.
 
     ``out`` must be empty, or hold this experiment's own runs and ``resume`` (continue
     them) or ``overwrite`` (delete those runs, nothing else) be given.
@@ -236,24 +193,25 @@ def run_experiment(cfg: dict, out: str | Path, resume: bool = False, overwrite: 
     from .training.trainer import TrainConfig
 
     out = Path(out)
-    import imanip_envs
+    from .registry import skills
 
-    scenario = Scenario.parse(cfg["scenario"], skill_order(cfg), known=imanip_envs.SKILLS)
-    methods = [method_from(cfg, m) for m in cfg["methods"]]
+    cfg = ExperimentConfig.from_dict(cfg)
+    scenario = Scenario.parse(cfg.scenario, skill_order(cfg), known=skills().classes)
+    methods = [method_from(cfg, m) for m in cfg.methods]
     if dist_utils.is_main():
         from .files import claim_output
 
-        owned = [f"{m.name}_seed{seed}" for m in methods for seed in cfg["seeds"]] + ["comparison.md"]
-        claim_output(out, owned, overwrite=overwrite or bool(cfg.get("overwrite")), command="imanip run",
+        owned = [f"{m.name}_seed{seed}" for m in methods for seed in cfg.seeds] + ["comparison.md"]
+        claim_output(out, owned, overwrite=overwrite or cfg.overwrite, command="imanip run",
                      resumable=resume)
     dist_utils.barrier()
     with dist_utils.main_first():
-        datasets = prepare_datasets(scenario.skills, int(cfg["demos"]), cfg["data_dir"])
+        datasets = prepare_datasets(scenario.skills, cfg.demos, cfg.data_dir)
     main = dist_utils.is_main()
-    evaluate = sim_evaluator(int(cfg["episodes"]), int(cfg["max_keyframes"]), videos=int(cfg.get("videos", 0)))
+    evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos)
     docs = []
     for method in methods:
-        for seed in cfg["seeds"]:
+        for seed in cfg.seeds:
             run_dir = out / f"{method.name}_seed{seed}"
             if (run_dir / "results.json").is_file() and not (run_dir / "run.pt").exists():
                 raise ValueError(f"{run_dir}: holds results from another run; choose another --out")
@@ -267,18 +225,18 @@ def run_experiment(cfg: dict, out: str | Path, resume: bool = False, overwrite: 
                         log(f"{run_dir}: already complete")
                     continue
             train = TrainConfig(
-                steps=int(cfg["steps"]), batch_size=int(cfg["batch_size"]), lr=float(cfg["lr"]),
-                warmup_steps=int(cfg["warmup_steps"]), augment=bool(cfg["augment"]), seed=int(seed),
+                steps=cfg.steps, batch_size=cfg.batch_size, lr=cfg.lr, warmup_steps=cfg.warmup_steps,
+                augment=cfg.augment, seed=int(seed),
             )
-            lcfg = LearnerConfig(train=train, base_steps=int(cfg["base_steps"]), policy=cfg["policy"], seed=int(seed),
-                                 base_policy=cfg.get("base_policy") or None)
+            lcfg = LearnerConfig(train=train, base_steps=cfg.base_steps, policy=cfg.policy, seed=int(seed),
+                                 base_policy=cfg.base_policy, keyframe_share=cfg.keyframe_share)
             log(f"{method.name} seed {seed} on {scenario.spec}: {list(scenario.skills)}")
             learner = ContinualLearner(
                 scenario, method, datasets, evaluate, run_dir,
-                lcfg, logger=make_logger(cfg.get("logger", "csv"), run_dir, f"{method.name}_seed{seed}"), log=log,
+                lcfg, logger=make_logger(cfg.logger, run_dir, f"{method.name}_seed{seed}"), log=log,
             )
             doc = learner.run(resume=resume)
-            doc["config"] = {k: v for k, v in cfg.items()}
+            doc["config"] = cfg.to_dict()
             docs.append(doc)
             if not main:
                 continue

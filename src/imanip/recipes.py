@@ -10,6 +10,8 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+from .experiment_config import ExperimentConfig, coerce
+
 BUDGET_NAMES = ("smoke", "cpu", "paper")
 
 
@@ -32,28 +34,6 @@ def load_recipe(path: str | Path):
     return module
 
 
-def _coerce(key: str, text: str, default):
-    try:
-        if isinstance(default, bool):
-            if text.lower() in ("1", "true", "yes", "on"):
-                return True
-            if text.lower() in ("0", "false", "no", "off"):
-                return False
-            raise ValueError
-        if isinstance(default, int):
-            return int(text)
-        if isinstance(default, float):
-            return float(text)
-        if isinstance(default, (list, tuple)):
-            items = [t.strip() for t in text.split(",") if t.strip()]
-            if default and isinstance(default[0], int):
-                return [int(t) for t in items]
-            return items
-        return text
-    except ValueError:
-        raise ValueError(f"--set {key}={text}: expected {type(default).__name__} (default {default!r})") from None
-
-
 def resolve_config(recipe, sets: list[str]) -> dict:
     cfg = dict(recipe.CONFIG)
     pairs = []
@@ -74,5 +54,7 @@ def resolve_config(recipe, sets: list[str]) -> dict:
             continue
         if key not in cfg:
             raise ValueError(f"--set {key}: unknown key; allowed keys: {', '.join(sorted(cfg))}")
-        cfg[key] = _coerce(key, value, cfg[key])
+        cfg[key] = coerce(key, value, cfg[key])
+    # Checked now (names, ranges), not after the first stage has trained.
+    ExperimentConfig.from_dict(cfg)
     return cfg

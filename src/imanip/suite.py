@@ -37,9 +37,9 @@ class Suite:
     def validate(self, known: Optional[set[str]] = None) -> "Suite":
         """Check every skill exists (in ``known``, or in the installed skill suite)."""
         if known is None:
-            import imanip_envs
+            from .registry import skills
 
-            known = set(imanip_envs.SKILLS)
+            known = set(skills().classes)
         unknown = [s for s in self.skills if s not in known]
         if unknown:
             raise ValueError(f"suite {self.name!r}: unknown skills {unknown}; known: {sorted(known)}")

@@ -7,12 +7,11 @@ import numpy as np
 
 def measure_keyframes(skill: str, seeds: int) -> float:
     """Mean discovered keyframes over ``seeds`` expert demos (no rendering)."""
-    import imanip_envs
-
     from .data.recording import keyframes_of, run_expert_dense
     from .envs.maniskill_env import ManiSkillEnv
+    from .registry import skills
 
-    env = ManiSkillEnv(imanip_envs.env_id(skill), obs_mode="state", action_mode="keyframe")
+    env = ManiSkillEnv(skills().env_id(skill), obs_mode="state", action_mode="keyframe")
     counts = []
     try:
         for seed in range(seeds):
@@ -25,17 +24,17 @@ def measure_keyframes(skill: str, seeds: int) -> float:
 
 
 def describe_skills(measure_seeds: int = 3) -> list[dict]:
-    import imanip_envs
-
     from .envs.skill import horizon_class
+    from .registry import skills
 
+    suite = skills()
     rows = []
-    for name, cls in imanip_envs.SKILLS.items():
+    for name, cls in suite.classes.items():
         mean = round(measure_keyframes(name, measure_seeds), 2) if measure_seeds > 0 else None
         rows.append(
             dict(
                 name=name,
-                env_id=imanip_envs.env_id(name),
+                env_id=suite.env_id(name),
                 variation_types=[cls.variation_type],
                 variation_type=cls.variation_type,
                 variation_count=cls.num_variations(),

@@ -19,7 +19,7 @@ from imanip import distributed  # noqa: E402
 from imanip.continual import ContinualLearner, LearnerConfig, Scenario, preset  # noqa: E402
 from imanip.evaluation.offline import offline_evaluator  # noqa: E402
 from imanip.objectives.action_loss import KeyframeActionLoss  # noqa: E402
-from imanip.training import DatasetSampler, StageTrainer, TrainConfig  # noqa: E402
+from imanip.training import KeyframeBatches, StageTrainer, TrainConfig  # noqa: E402
 from imanip.training.single import make_policy  # noqa: E402
 
 TINY = dict(voxel_size=16, unet_channels=(8, 16), voxel_feat_dim=8, token_dim=32, proprio_hidden=32, lang_dim=32,
@@ -49,7 +49,7 @@ def step(out: Path) -> None:
     """One SGD step of global batch 4; writes the weights and this rank's local batch indices."""
     torch.manual_seed(0)
     module = make_policy("cpu", seed=0, **TINY)
-    sampler = DatasetSampler([datasets()["s0"]], seed=3)
+    sampler = KeyframeBatches.from_datasets([datasets()["s0"]], seed=3)
     cfg = TrainConfig(steps=1, batch_size=4, warmup_steps=0, optimizer="sgd", augment=False, progress=False, seed=3)
     drawn = []
     original = sampler.gather

@@ -43,7 +43,7 @@ def test_one_ddp_step_equals_one_step_on_the_union_of_the_ranks_batches(tmp_path
     rows = ds.data[torch.tensor(r0["drawn"] + r1["drawn"])]
     rows = rows.exclude("index") if "index" in rows.keys() else rows
     cfg = module.policy.config
-    batch = to_policy_batch(rows.to_tensordict(), ds.instructions_for(rows["episode"]), cfg.scene_bounds, cfg.voxel_size)
+    batch = to_policy_batch(rows.to_tensordict(), cfg.scene_bounds, cfg.voxel_size, ds.instructions_for(rows["episode"]))
     module.train()
     out = KeyframeActionLoss(module)(batch)
     sum(v for k, v in out.items() if k.startswith("loss_")).backward()

@@ -87,7 +87,7 @@ def test_frozen_groups_and_teacher_are_bit_identical_across_a_stage(datasets):
     from imanip.continual.scenario import Stage
     from imanip.objectives.action_loss import KeyframeActionLoss
     from imanip.objectives.distillation import DistillationLoss
-    from imanip.training import DatasetSampler, StageTrainer
+    from imanip.training import KeyframeBatches, StageTrainer
 
     module = make_policy("cpu", seed=0)
     method = preset("imanip")
@@ -100,7 +100,7 @@ def test_frozen_groups_and_teacher_are_bit_identical_across_a_stage(datasets):
     t_before = {k: v.clone() for k, v in teacher.policy.state_dict().items()}
     cfg = TrainConfig(steps=3, batch_size=2, warmup_steps=1, progress=False, checkpoint_every=0)
     StageTrainer(module, [KeyframeActionLoss(module), DistillationLoss(teacher, 0.01)],
-                 DatasetSampler([datasets["s1"]]), cfg).fit(resume=False)
+                 KeyframeBatches.from_datasets([datasets["s1"]]), cfg).fit(resume=False)
     after = dict(module.policy.named_parameters())
     assert all(torch.equal(after[n], v) for n, v in frozen.items())
     assert any(not torch.equal(after[n], v) for n, v in trained.items())

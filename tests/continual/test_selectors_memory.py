@@ -4,7 +4,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from imanip.data.balanced_sampler import KeyframeBalancedSampler
+from imanip.data.sampling import KeyframeSampler
 from imanip.data.memory import ReplayMemory
 from imanip.data.selectors import (
     EpisodeSelector, HardSampleSelector, HerdingSelector, RandomSelector, ReservoirSelector, SampleStats,
@@ -90,20 +90,46 @@ def test_balanced_sampler_on_a_skewed_memory_and_state_round_trip(tmp_path):
     mem = ReplayMemory(capacity=1000, seed=0)
     kfs = [0] * 303 + [1] * 175 + [2] * 54 + [3] * 33 + [4] * 35
     mem.add(_rows(len(kfs), 0, kfs), ["a"] * len(kfs), "skill_a", 0)
-    for _ in range(5):
-        batch, texts = mem.draw(20)
-        assert torch.bincount(batch["keyframe_idx"], minlength=5).tolist() == [4] * 5
-        assert texts == ["a"] * 20
+    batch = mem.sample(5000)
+    share = torch.bincount(batch["keyframe_idx"], minlength=5).double() / 5000
+    assert torch.allclose(share, torch.full((5,), 0.2, dtype=torch.float64), atol=0.03)
+    assert batch["instruction"].tolist() == ["a"] * 5000 and "instruction_id" not in batch.keys()
     mem.add(_rows(10, 1, [0] * 10), ["b"] * 10, "skill_b", 1)
-    batch, _ = mem.draw(12)  # 6 groups now: two per group
-    pairs = torch.stack([batch["skill_id"], batch["keyframe_idx"]], -1).tolist()
-    assert all(pairs.count(p) == 2 for p in [[0, k] for k in range(5)] + [[1, 0]])
+    batch = mem.sample(4000)  # each skill half the draws, whatever its size
+    assert abs((batch["skill_id"] == 1).double().mean().item() - 0.5) < 0.03
+    assert {t for t, k in zip(batch["instruction"].tolist(), batch["skill_id"].tolist()) if k == 1} == {"b"}
     mem.save(tmp_path / "mem")
     again = ReplayMemory.load(tmp_path / "mem")
     assert len(again) == len(mem) and again.counts() == mem.counts()
-    a, ta = mem.draw(8)
-    b, tb = again.draw(8)
-    assert torch.equal(a["x"], b["x"]) and ta == tb, "sampler state travels with the memory"
+    a, b = mem.sample(8), again.sample(8)
+    assert torch.equal(a["x"], b["x"]) and a["instruction"].tolist() == b["instruction"].tolist(), \
+        "sampler state travels with the memory"
+
+
+def test_the_memorys_sampler_is_swapped_in_one_line():
+    from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+
+    mem = ReplayMemory(capacity=100, sampler=SamplerWithoutReplacement())
+    mem.add(_rows(12, 0, [0] * 11 + [1]), ["a"] * 12, "skill_a", 0)
+    seen = torch.cat([mem.sample(4)["x"] for _ in range(3)])
+    assert len({tuple(r) for r in seen.tolist()}) == 12, "one pass without replacement covers every exemplar once"
+
+
+def test_mixed_batches_keep_their_shares_and_each_sources_sampler():
+    from imanip.data.batches import MixedBatches
+
+    new, old = ReplayMemory(capacity=50, seed=1), ReplayMemory(capacity=50, seed=2)
+    new.add(_rows(10, 0, list(range(10))), ["new"] * 10, "n", 0)
+    old.add(_rows(6, 1, [0, 1, 2, 0, 1, 2]), ["old"] * 6, "o", 1)
+    mixed = MixedBatches([new, old], [0.75, 0.25])
+    assert mixed.counts(4) == [3, 1] and mixed.counts(1) == [1, 0] and mixed.counts(2) == [1, 1]
+    batch = mixed.sample(8)
+    assert batch["instruction"].tolist() == ["new"] * 6 + ["old"] * 2
+    state = mixed.state_dict()
+    first = mixed.sample(8)["x"]
+    mixed.load_state_dict(state)
+    assert torch.equal(mixed.sample(8)["x"], first)
+    assert MixedBatches([new, ReplayMemory(capacity=5)], [0.5, 0.5]).counts(4) == [4, 0], "an empty memory gives nothing"
 
 
 def _disk_bytes(path):
@@ -119,12 +145,12 @@ def test_saved_memory_grows_with_its_contents_not_its_capacity(tmp_path):
     assert _disk_bytes(tmp_path / "large") < 2 * _disk_bytes(tmp_path / "small") + 65536
     again = ReplayMemory.load(tmp_path / "large")
     assert again.capacity == 200_000 and len(again) == 20
-    assert torch.equal(again.draw(5)[0]["x"], large.draw(5)[0]["x"])
+    assert torch.equal(again.sample(5)["x"], large.sample(5)["x"])
 
 
 def test_sampler_state_dict_round_trip():
-    s = KeyframeBalancedSampler(seed=5)
+    s = KeyframeSampler(seed=5)
     state = s.state_dict()
-    t = KeyframeBalancedSampler(seed=99)
+    t = KeyframeSampler(seed=99)
     t.load_state_dict(state)
     assert torch.equal(s.generator.get_state(), t.generator.get_state())

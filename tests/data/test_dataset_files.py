@@ -83,7 +83,7 @@ def test_memory_round_trip_and_damage(tmp_path):
     mem.save(tmp_path / "mem")
     again = ReplayMemory.load(tmp_path / "mem")
     assert len(again) == 5 and again.counts() == {"toy": 5}
-    assert torch.equal(again.draw(4)[0]["obs", "rgb"], mem.draw(4)[0]["obs", "rgb"])
+    assert torch.equal(again.sample(4)["obs", "rgb"], mem.sample(4)["obs", "rgb"])
     state = json.loads((tmp_path / "mem" / "memory.json").read_text())
     (tmp_path / "mem" / "memory.json").write_text(json.dumps(dict(state, size=6)))
     with pytest.raises(DataFileError, match="6"):

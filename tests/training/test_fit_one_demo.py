@@ -16,7 +16,7 @@ from imanip.data.dataset import KeyframeDataset
 from imanip.data.recording import record_skill
 from imanip.evaluation.offline import action_match
 from imanip.objectives.action_loss import KeyframeActionLoss
-from imanip.data.batches import DatasetSampler
+from imanip.data.batches import KeyframeBatches
 from imanip.training.single import make_policy
 from imanip.training.trainer import StageTrainer, TrainConfig
 
@@ -29,7 +29,7 @@ def test_cpu_policy_fits_one_turn_tap_demo_within_400_steps(simulator):
     module = make_policy("cpu", meta["bounds"], seed=0, datasets=[demo])
     cfg = TrainConfig(steps=400, batch_size=4, lr=1e-3, warmup_steps=100, augment=False, progress=False,
                       checkpoint_every=0)
-    trainer = StageTrainer(module, [KeyframeActionLoss(module)], DatasetSampler([demo], seed=0), cfg)
+    trainer = StageTrainer(module, [KeyframeActionLoss(module)], KeyframeBatches.from_datasets([demo], seed=0), cfg)
     history = []
     for stop in (200, 300, 400):
         trainer.fit(resume=False, stop_after=stop - trainer.step)

@@ -1,6 +1,6 @@
 import torch
 from imanip.objectives.action_loss import KeyframeActionLoss
-from imanip.training import DatasetSampler, StageTrainer, TrainConfig, load_policy, save_policy, steps_to_plateau
+from imanip.training import KeyframeBatches, StageTrainer, TrainConfig, load_policy, save_policy, steps_to_plateau
 from imanip.training.single import make_policy
 from synthetic_data import synthetic_dataset as _synthetic_dataset
 
@@ -9,7 +9,7 @@ def _trainer(tmp_path, steps=6, name="ckpt.pt", seed=0):
     torch.manual_seed(0)
     module = make_policy("cpu", seed=0)
     cfg = TrainConfig(steps=steps, batch_size=2, seed=seed, checkpoint_every=2, warmup_steps=2, progress=False)
-    return StageTrainer(module, [KeyframeActionLoss(module)], DatasetSampler([_synthetic_dataset()], seed=seed), cfg,
+    return StageTrainer(module, [KeyframeActionLoss(module)], KeyframeBatches.from_datasets([_synthetic_dataset()], seed=seed), cfg,
                         checkpoint=tmp_path / name)
 
 
@@ -57,17 +57,17 @@ def test_keyframe_balance_evens_out_skills_and_keyframe_indices():
     skewed = _synthetic_dataset(n=40, skill="a")
     skewed.data["keyframe_idx"] = torch.tensor([0] * 30 + [1] * 8 + [2] * 2)
     small = _synthetic_dataset(n=4, skill="b")
-    sampler = DatasetSampler([skewed, small], seed=0)
-    batch, _ = sampler.draw(6000)
+    sampler = KeyframeBatches.from_datasets([skewed, small], seed=0)
+    batch = sampler.sample(6000)
     by_skill = torch.bincount(batch["skill_id"], minlength=2).double() / 6000
     assert torch.allclose(by_skill, torch.tensor([0.5, 0.5], dtype=torch.float64), atol=0.03)
     kf = batch["keyframe_idx"][batch["skill_id"] == 0]
     share = torch.bincount(kf, minlength=3).double() / len(kf)
     assert torch.allclose(share, torch.full((3,), 1 / 3, dtype=torch.float64), atol=0.03)
-    uniform, _ = DatasetSampler([skewed, small], seed=0, balance="uniform").draw(6000)
+    uniform = KeyframeBatches.from_datasets([skewed, small], seed=0, balance="uniform").sample(6000)
     assert (uniform["skill_id"] == 0).double().mean() > 0.85
     with pytest.raises(ValueError, match="balance"):
-        DatasetSampler([skewed], balance="episode")
+        KeyframeBatches.from_datasets([skewed], balance="episode")
 
 
 def test_keyframe_share_puts_that_share_of_each_group_on_keyframe_observations():
@@ -79,7 +79,7 @@ def test_keyframe_share_puts_that_share_of_each_group_on_keyframe_observations()
     at_key = torch.zeros(40, dtype=torch.bool)
     at_key[[0, 15, 30, 38, 39]] = True
     ds.data["is_keyframe_obs"] = at_key
-    batch, _ = DatasetSampler([ds], seed=0, keyframe_share=0.5).draw(9000)
+    batch = KeyframeBatches.from_datasets([ds], seed=0, keyframe_share=0.5).sample(9000)
     kf, hit = batch["keyframe_idx"], batch["is_keyframe_obs"].bool()
     for group, expected in ((0, 0.5), (1, 0.5), (2, 1.0)):
         assert hit[kf == group].double().mean().item() == pytest.approx(expected, abs=0.04)
@@ -87,6 +87,6 @@ def test_keyframe_share_puts_that_share_of_each_group_on_keyframe_observations()
     assert torch.allclose(torch.bincount(kf, minlength=3).double() / 9000,
                           torch.full((3,), 1 / 3, dtype=torch.float64), atol=0.03)
     with pytest.raises(ValueError, match="keyframe_share"):
-        DatasetSampler([ds], keyframe_share=1.5)
+        KeyframeBatches.from_datasets([ds], keyframe_share=1.5)
     with pytest.raises(ValueError, match="keyframe_share"):
-        DatasetSampler([ds], balance="uniform", keyframe_share=0.5)
+        KeyframeBatches.from_datasets([ds], balance="uniform", keyframe_share=0.5)

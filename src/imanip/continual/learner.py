@@ -43,7 +43,7 @@ import torch
 from .. import distributed as dist_utils
 from ..files import DataFileError, atomic_write_text, folder_lock, load_tensors, save_described
 from ..objectives.action_loss import KeyframeActionLoss
-from ..data.batches import DatasetSampler
+from ..data.batches import KeyframeBatches
 from ..models.factory import build_policy, policy_state
 from ..training.checkpoint import load_policy
 from ..training.single import make_policy
@@ -71,6 +71,8 @@ class LearnerConfig:
     #: samples per forward pass when replay scores a skill's samples
     stats_batch: int = 8
     memory_capacity: int = 100_000
+    #: share of each keyframe index's draws on its keyframe observations (None: uniform within)
+    keyframe_share: Optional[float] = None
 
 
 def stage_seed(seed: int, stage: int) -> int:
@@ -224,8 +226,9 @@ class ContinualLearner:
             for p in self.plugins:
                 skills = tuple(p.training_skills(ctx, skills))
             ctx.skills = skills
-            source = DatasetSampler([self.datasets[s] for s in skills], seed=cfg.seed,
-                                    skill_ids=[self.skill_ids[s] for s in skills])
+            source = KeyframeBatches.from_datasets([self.datasets[s] for s in skills], seed=cfg.seed,
+                                                   skill_ids=[self.skill_ids[s] for s in skills],
+                                                   keyframe_share=self.config.keyframe_share)
             for p in self.plugins:
                 source = p.batch_source(ctx, source)
             losses = [KeyframeActionLoss(module)] + [loss for p in self.plugins for loss in p.losses(ctx)]

@@ -1,9 +1,16 @@
-"""From stored keyframe samples to what the policy reads.
+"""Batch sources, and from stored keyframe samples to what the policy reads.
+
+One contract for every batch source (a stage's datasets, the replay memory, their mix): a
+TorchRL replay buffer over a TensorDict storage, drawn by a TorchRL ``Sampler`` given at
+construction (:class:`~imanip.data.sampling.KeyframeSampler` by default), whose
+``sample(n)`` returns a TensorDict that carries its instructions under ``"instruction"``.
+Strings do not survive tensor storage, so rows store an ``instruction_id`` into the
+source's table, resolved when a batch is drawn.
 
 Datasets keep RGB-D and camera matrices (a 128x128 frame is ~115 KB; a voxel grid would
-be far larger), so points are back-projected per batch. The policy's voxel grid may
-differ from the one the dataset's ``trans_idx`` was computed for: the target voxel is
-recomputed from the continuous keyframe position.
+be far larger), so points are back-projected per batch (:func:`to_policy_batch`). The
+policy's voxel grid may differ from the one the dataset's ``trans_idx`` was computed for:
+the target voxel is recomputed from the continuous keyframe position.
 """
 
 from __future__ import annotations
@@ -12,15 +19,23 @@ from typing import Optional, Sequence
 
 import torch
 from tensordict import NonTensorStack, TensorDict, TensorDictBase
+from torchrl.data import TensorDictReplayBuffer, TensorStorage
 
 from ..envs.camera import depth_to_points
 from ..models.voxelizer import point_to_voxel_index
+from .sampling import KeyframeSampler
 
 
-def to_policy_batch(samples: TensorDictBase, instructions: Sequence[str], bounds, voxel_size: int) -> TensorDict:
-    """Samples (B,) with ``obs`` rgb/depth/intrinsics/extrinsics/low_dim (and ``action``)
-    -> a batch with ``("obs", "points" | "colors" | "point_mask" | "low_dim")``,
-    ``instruction`` and, when present, ``action`` with ``trans_idx`` for ``voxel_size``."""
+def to_policy_batch(samples: TensorDictBase, bounds, voxel_size: int,
+                    instructions: Optional[Sequence[str]] = None) -> TensorDict:
+    """Samples (B,) with ``obs`` rgb/depth/intrinsics/extrinsics/low_dim, their
+    ``instruction`` (or ``instructions`` given) and ``action`` when present -> a batch with
+    ``("obs", "points" | "colors" | "point_mask" | "low_dim")``, ``instruction`` and
+    ``action`` with ``trans_idx`` for ``voxel_size``."""
+    if instructions is None:
+        if "instruction" not in samples.keys():
+            raise ValueError("to_policy_batch: samples carry no 'instruction' and none were given")
+        instructions = instruction_list(samples)
     obs = samples.get("obs")
     for key in ("rgb", "depth", "intrinsics", "extrinsics", "low_dim"):
         if key not in obs.keys():
@@ -54,113 +69,141 @@ def to_policy_batch(samples: TensorDictBase, instructions: Sequence[str], bounds
     return out
 
 
-BALANCES = ("keyframe", "uniform")
+def instruction_list(samples: TensorDictBase) -> list[str]:
+    """The ``"instruction"`` entry of a batch as a list of strings."""
+    value = samples.get("instruction")
+    texts = value.tolist() if hasattr(value, "tolist") else value
+    return [texts] * samples.shape[0] if isinstance(texts, str) else list(texts)
 
 
-class DatasetSampler:
-    """Batches over several skills' datasets, reproducible and resumable.
+def _plain(rows: TensorDictBase) -> TensorDict:
+    rows = rows.exclude("index") if "index" in rows.keys() else rows
+    return rows.to_tensordict() if hasattr(rows, "to_tensordict") else rows
+
+
+class KeyframeBatches:
+    """A batch source: rows in a TorchRL replay buffer, drawn by ``sampler``, each batch
+    carrying its instructions.
 
     Args:
-        datasets: :class:`~imanip.data.dataset.KeyframeDataset` s (one per skill).
-        seed: seeds the sampler's own generator; its state is part of checkpoints.
-        skill_ids: the ``skill_id`` written into each dataset's samples (default: its
-            position in ``datasets``); a scenario passes the skills' global indices.
-        balance: ``"keyframe"`` (default): every skill equally often, and within a skill
-            every keyframe index equally often; ``"uniform"``: every stored sample equally.
-            Demo augmentation stores many frames on the way to a keyframe and one before
-            a gripper toggle, so uniform batches under-train exactly the keyframes where
-            the arm stands still: a policy that never learned "now open the gripper"
-            repeats its last keyframe until the episode runs out.
-        keyframe_share: with ``balance="keyframe"``, the share of each keyframe group's
-            weight given to its keyframe observations (``is_keyframe_obs``: the frame where
-            the previous keyframe was reached, the state a closed-loop rollout stands in);
-            ``None`` (default) weighs every frame of a group equally. Demo augmentation
-            stores 3-6 frames per keyframe, so uniform groups train the states a rollout
-            visits only a fifth to a third of the time.
+        storage: a TorchRL storage of rows with ``instruction_id`` (and what the sampler
+            reads: ``skill_id``, ``keyframe_idx``, ``is_keyframe_obs`` for the default).
+        instructions: the table ``instruction_id`` indexes.
+        sampler: any TorchRL ``Sampler`` (default: a keyframe-balanced one seeded ``seed``);
+            its state is part of training checkpoints (``state_dict``).
     """
 
-    def __init__(self, datasets: Sequence, seed: int = 0, skill_ids: Optional[Sequence[int]] = None,
-                 balance: str = "keyframe", keyframe_share: Optional[float] = None):
-        if not datasets:
-            raise ValueError("DatasetSampler: needs at least one dataset")
-        self.datasets = list(datasets)
-        self.skill_ids = list(skill_ids) if skill_ids is not None else list(range(len(self.datasets)))
-        if len(self.skill_ids) != len(self.datasets):
-            raise ValueError(f"DatasetSampler: {len(self.datasets)} datasets but {len(self.skill_ids)} skill ids")
-        self.sizes = torch.tensor([len(d) for d in self.datasets])
-        self.offsets = torch.cumsum(self.sizes, 0) - self.sizes
-        self.total = int(self.sizes.sum())
-        if balance not in BALANCES:
-            raise ValueError(f"DatasetSampler: balance must be one of {BALANCES}, got {balance!r}")
-        self.balance = balance
-        if keyframe_share is not None:
-            if balance != "keyframe":
-                raise ValueError("DatasetSampler: keyframe_share needs balance='keyframe'")
-            if not 0.0 < float(keyframe_share) < 1.0:
-                raise ValueError(f"DatasetSampler: keyframe_share must lie in (0, 1), got {keyframe_share!r}")
-        self.keyframe_share = None if keyframe_share is None else float(keyframe_share)
-        self.weights = self._keyframe_weights() if balance == "keyframe" else None
-        self.generator = torch.Generator().manual_seed(seed)
+    def __init__(self, storage, instructions: Sequence[str], sampler=None, seed: int = 0):
+        self.sampler = sampler if sampler is not None else KeyframeSampler(seed=seed)
+        self.buffer = TensorDictReplayBuffer(storage=storage, sampler=self.sampler, batch_size=None)
+        self.instructions = list(instructions)
 
-    def _keyframe_weights(self) -> torch.Tensor:
-        parts = []
-        for ds in self.datasets:
-            if "keyframe_idx" not in ds.data.keys():
-                raise KeyError(f"DatasetSampler: {ds.skill} samples lack 'keyframe_idx' (needed by balance='keyframe')")
-            kf = ds.data.get("keyframe_idx").reshape(-1).long()
-            _, inverse, counts = torch.unique(kf, return_inverse=True, return_counts=True)
-            if self.keyframe_share is None:
-                parts.append(1.0 / (counts[inverse].double() * len(counts)))
-            else:
-                parts.append(self._share_keyframe_obs(ds, inverse, len(counts)))
-        return torch.cat(parts) / len(self.datasets)
+    def __len__(self) -> int:
+        return len(self.buffer)
 
-    def _share_keyframe_obs(self, ds, group: torch.Tensor, n_groups: int) -> torch.Tensor:
-        """Per-sample weights summing to 1/n_groups per group, ``keyframe_share`` of it on
-        the group's keyframe observations (a group with only one kind keeps it all)."""
-        if "is_keyframe_obs" not in ds.data.keys():
-            raise KeyError(f"DatasetSampler: {ds.skill} samples lack 'is_keyframe_obs' (needed by keyframe_share)")
-        at_key = ds.data.get("is_keyframe_obs").reshape(-1).bool()
-        n_key = torch.zeros(n_groups, dtype=torch.float64).index_add_(0, group, at_key.double())
-        n_other = torch.bincount(group, minlength=n_groups).double() - n_key
-        share = torch.full((n_groups,), self.keyframe_share, dtype=torch.float64)
-        share = torch.where(n_other == 0, torch.ones_like(share), torch.where(n_key == 0, torch.zeros_like(share), share))
-        w_key = share / n_key.clamp(min=1)
-        w_other = (1 - share) / n_other.clamp(min=1)
-        return torch.where(at_key, w_key[group], w_other[group]) / n_groups
-
-    def draw(self, batch_size: int) -> tuple[TensorDict, list[str]]:
-        if self.weights is None:
-            flat = torch.randint(0, self.total, (batch_size,), generator=self.generator)
-        else:
-            flat = torch.multinomial(self.weights, batch_size, replacement=True, generator=self.generator)
-        return self.gather(flat)
-
-    def gather(self, flat: torch.Tensor) -> tuple[TensorDict, list[str]]:
-        which = torch.searchsorted(self.offsets, flat, right=True) - 1
-        parts, texts, order = [], [], []
-        # One indexed read per dataset (memory-mapped storage is slow per row).
-        for ds_idx in which.unique().tolist():
-            pos = torch.nonzero(which == ds_idx).squeeze(-1)
-            ds = self.datasets[ds_idx]
-            rows = ds.data[flat[pos] - self.offsets[ds_idx]]
-            rows = rows.exclude("index") if "index" in rows.keys() else rows
-            rows = rows.to_tensordict() if hasattr(rows, "to_tensordict") else rows
-            rows.set("skill_id", torch.full((len(pos),), self.skill_ids[ds_idx], dtype=torch.long))
-            parts.append(rows)
-            texts += ds.instructions_for(rows.get("episode"))
-            order.append(pos)
-        batch = torch.cat(parts) if len(parts) > 1 else parts[0]
-        inverse = torch.empty(len(flat), dtype=torch.long)
-        inverse[torch.cat(order)] = torch.arange(len(flat))
-        return batch[inverse], [texts[i] for i in inverse.tolist()]
+    def sample(self, batch_size: int) -> TensorDict:
+        rows = _plain(self.buffer.sample(int(batch_size)))
+        texts = [self.instructions[int(i)] for i in rows.get("instruction_id").reshape(-1)]
+        out = rows.exclude("instruction_id")
+        out["instruction"] = NonTensorStack.from_list(texts)
+        return out
 
     def reseed(self, seed: int) -> None:
         """Start a new random stream (each rank of a distributed run draws its own)."""
-        self.generator.manual_seed(int(seed))
+        if hasattr(self.sampler, "reseed"):
+            self.sampler.reseed(seed)
+        else:
+            raise ValueError(f"{type(self.sampler).__name__} has no reseed(); a distributed run needs one")
 
     def state_dict(self) -> dict:
-        return {"generator": self.generator.get_state()}
+        return self.sampler.state_dict()
 
     def load_state_dict(self, state: dict) -> None:
-        self.generator.set_state(state["generator"])
+        self.sampler.load_state_dict(state)
+
+    @classmethod
+    def from_datasets(cls, datasets: Sequence, skill_ids: Optional[Sequence[int]] = None, seed: int = 0,
+                      balance: str = "keyframe", keyframe_share: Optional[float] = None, sampler=None):
+        """The rows of several skills' datasets in one storage (read into memory once);
+        ``skill_ids`` are written into each dataset's rows (default: its position)."""
+        if not datasets:
+            raise ValueError("KeyframeBatches.from_datasets: needs at least one dataset")
+        skill_ids = list(skill_ids) if skill_ids is not None else list(range(len(datasets)))
+        if len(skill_ids) != len(datasets):
+            raise ValueError(f"KeyframeBatches.from_datasets: {len(datasets)} datasets but {len(skill_ids)} skill ids")
+        rows, table = dataset_rows(datasets, skill_ids)
+        if sampler is None:
+            sampler = KeyframeSampler(balance=balance, keyframe_share=keyframe_share, seed=seed)
+        return cls(TensorStorage(rows), table, sampler)
+
+
+def dataset_rows(datasets: Sequence, skill_ids: Sequence[int]) -> tuple[TensorDict, list[str]]:
+    """The datasets' rows with ``skill_id`` and ``instruction_id`` (into the returned table)."""
+    parts, table = [], []
+    for ds, sid in zip(datasets, skill_ids):
+        rows = _plain(ds.data[:])
+        n = rows.shape[0]
+        texts = ds.instructions_for(rows.get("episode"))
+        ids = []
+        for t in texts:
+            if t not in table:
+                table.append(t)
+            ids.append(table.index(t))
+        rows.set("skill_id", torch.full((n,), int(sid), dtype=torch.long))
+        rows.set("instruction_id", torch.tensor(ids, dtype=torch.long))
+        parts.append(rows)
+    return (torch.cat(parts) if len(parts) > 1 else parts[0]), table
+
+
+class MixedBatches:
+    """Batches mixing several sources at fixed shares (the new skills' data and the replay
+    memory); every source keeps its own sampler."""
+
+    def __init__(self, sources: Sequence, shares: Sequence[float]):
+        if len(sources) != len(shares) or not sources:
+            raise ValueError(f"MixedBatches: {len(sources)} sources but {len(shares)} shares")
+        if any(s < 0 for s in shares) or not 0.999 < sum(shares) < 1.001:
+            raise ValueError(f"MixedBatches: shares must be >= 0 and sum to 1, got {list(shares)}")
+        self.sources = list(sources)
+        self.shares = [float(s) for s in shares]
+
+    def counts(self, batch_size: int) -> list[int]:
+        """Rows per source: the shares rounded, every source with a positive share and rows
+        to give at least one (when the batch allows)."""
+        live = [i for i, (s, p) in enumerate(zip(self.sources, self.shares)) if p > 0 and len(s)]
+        counts = [0] * len(self.sources)
+        for i in live:
+            counts[i] = int(round(batch_size * self.shares[i]))
+        if len(live) > 1 and batch_size >= len(live):
+            for i in live:
+                counts[i] = max(counts[i], 1)
+        while sum(counts) > batch_size:
+            counts[max(live, key=lambda i: counts[i])] -= 1
+        while sum(counts) < batch_size:
+            counts[live[0]] += 1
+        return counts
+
+    def sample(self, batch_size: int) -> TensorDict:
+        parts = [src.sample(n) for src, n in zip(self.sources, self.counts(batch_size)) if n]
+        if len(parts) == 1:
+            return parts[0]
+        texts = [t for p in parts for t in instruction_list(p)]
+        parts = [p.exclude("instruction") for p in parts]
+        # Sources may store different extras (the memory keeps skill ids of old skills only).
+        keys = set(parts[0].keys(True, True))
+        for p in parts[1:]:
+            keys &= set(p.keys(True, True))
+        out = torch.cat([p.select(*keys) for p in parts])
+        out["instruction"] = NonTensorStack.from_list(texts)
+        return out
+
+    def reseed(self, seed: int) -> None:
+        for i, src in enumerate(self.sources):
+            src.reseed(int(seed) + i)
+
+    def state_dict(self) -> dict:
+        return {"sources": [src.state_dict() for src in self.sources]}
+
+    def load_state_dict(self, state: dict) -> None:
+        for src, s in zip(self.sources, state["sources"]):
+            src.load_state_dict(s)

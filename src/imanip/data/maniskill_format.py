@@ -226,11 +226,12 @@ def trajectories_to_dataset(path: str | os.PathLike, augment_every: int = 10, vo
     env_id = doc["env_info"].get("env_id")
     if not env_id:
         raise DataFileError(f"{Path(path).with_suffix('.json')}: env_info has no env_id")
-    import imanip_envs
+    from ..registry import skills
 
-    name = skill or next((k for k, v in imanip_envs.SKILLS.items() if imanip_envs.env_id(k) == env_id), None)
+    suite = skills()
+    name = skill or next((k for k, v in suite.env_ids.items() if v == env_id), None)
     if name is None:
-        raise ValueError(f"{path}: task {env_id!r} is not one of the suite's skills {sorted(imanip_envs.SKILLS)}")
+        raise ValueError(f"{path}: task {env_id!r} is not one of the suite's skills {sorted(suite.classes)}")
     env = _make_env(env_id, None)
     try:
         bounds = env.bounds.as_tuple()
@@ -273,7 +274,7 @@ def trajectories_to_dataset(path: str | os.PathLike, augment_every: int = 10, vo
             if progress is not None:
                 progress(i + 1, len(episodes))
         meta = dict(
-            skill=imanip_envs.SKILLS[name].skill_name, env_id=env_id, episodes=len(episodes), seeds=seeds,
+            skill=suite.skill_class(name).skill_name, env_id=env_id, episodes=len(episodes), seeds=seeds,
             instructions=instructions, keyframes=episode_keyframes,
             keyframe_source=sources[0] if len(set(sources)) == 1 else "mixed",
             augment_every=augment_every, voxel_size=voxel_size, bounds=list(bounds), camera=camera_meta(env),

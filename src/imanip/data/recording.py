@@ -254,7 +254,7 @@ def record_skill(
     succeeds, whatever ``workers`` is: with several workers, processes attempt blocks of
     consecutive seeds side by side and the results are taken in seed order.
     """
-    import imanip_envs
+    from ..registry import skills
 
     if episodes <= 0:
         raise ValueError(f"record: --episodes must be positive, got {episodes}")
@@ -262,8 +262,9 @@ def record_skill(
         raise ValueError(f"record: keyframes must be one of {KEYFRAME_SOURCES}, got {keyframes!r}")
     if workers < 1:
         raise ValueError(f"record: workers must be >= 1, got {workers}")
-    env_id = imanip_envs.env_id(skill)
-    skill_name = imanip_envs.SKILLS[skill].skill_name if skill in imanip_envs.SKILLS else skill
+    suite = skills()
+    env_id = suite.env_id(skill)
+    skill_name = suite.classes[skill].skill_name if skill in suite.classes else skill
     env = _make_env(env_id, env_kwargs)
     bounds = env.bounds.as_tuple()
     stats = RecordStats(skill=skill_name)

@@ -122,10 +122,13 @@ class ManiSkillEnv(EnvBase):
 
         import mani_skill.envs  # noqa: F401 - registers the stock tasks
 
-        try:
-            import imanip_envs  # noqa: F401 - registers our skill suite, when installed
-        except ImportError:
-            pass
+        if "/" in task:  # a suite task id (ManiSkill's own have none): its package registers it
+            from ..registry import skills
+
+            try:
+                skills()
+            except ValueError:
+                pass
 
         self.task = task
         self.obs_mode = obs_mode

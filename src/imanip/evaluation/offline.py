@@ -32,7 +32,7 @@ def action_match(module, dataset, batch: int = 8) -> dict:
     err, n = 0.0, len(dataset)
     for lo in range(0, n, batch):
         rows = dataset.data[lo : lo + batch]
-        td = to_policy_batch(rows, dataset.instructions_for(rows.get("episode")), cfg.scene_bounds, cfg.voxel_size)
+        td = to_policy_batch(rows, cfg.scene_bounds, cfg.voxel_size, dataset.instructions_for(rows.get("episode")))
         module(td)
         pred = decode_action(td, cfg.scene_bounds, cfg.rotation_resolution)
         target = td.get("action")

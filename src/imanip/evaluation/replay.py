@@ -32,15 +32,14 @@ def episode_actions(dataset, episode: int) -> torch.Tensor:
 
 def replay_dataset(dataset, episodes: Optional[int] = None, max_keyframes: int = 25) -> dict:
     """Success of each recorded episode when its keyframes are replayed open loop."""
-    import imanip_envs
-
     from ..envs.maniskill_env import ManiSkillEnv
+    from ..registry import skills as suite
 
     meta = dataset.meta
     if "is_keyframe_obs" not in dataset.data.keys():
         raise KeyError(f"{dataset.skill}: samples lack 'is_keyframe_obs'; re-record the dataset")
     n = dataset.episodes() if episodes is None else min(int(episodes), dataset.episodes())
-    env = ManiSkillEnv(imanip_envs.env_id(meta["skill"]), obs_mode="state", action_mode="keyframe",
+    env = ManiSkillEnv(suite().env_id(meta["skill"]), obs_mode="state", action_mode="keyframe",
                        max_keyframes=max_keyframes)
     per_episode, reasons = [], {}
     try:

@@ -47,7 +47,7 @@ def policy_action(module, obs: TensorDict) -> torch.Tensor:
         {"obs": TensorDict({k: obs.get(k) for k in ("rgb", "depth", "intrinsics", "extrinsics", "low_dim")}, [])},
         [],
     ).unsqueeze(0)
-    batch = to_policy_batch(sample, [obs.get("instruction")], cfg.scene_bounds, cfg.voxel_size)
+    batch = to_policy_batch(sample, cfg.scene_bounds, cfg.voxel_size, [obs.get("instruction")])
     out = module(batch)
     action = as_env_action(decode_action(out, cfg.scene_bounds, cfg.rotation_resolution))[0]
     if not bool(torch.isfinite(action).all()):
@@ -61,13 +61,12 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
     """Episodes ``indices`` of one skill: [(index, success, keyframes, failure reason, seconds,
     video path or "")]. With ``video_dir``, episodes with index < ``videos`` (all when None)
     are filmed at the control rate (every ``video_every`` control steps)."""
-    import imanip_envs
-
     from ..envs.maniskill_env import ManiSkillEnv
+    from ..registry import skills as suite
     from .video import RolloutRecorder
 
-    cls = imanip_envs.SKILLS[skill]
-    env = ManiSkillEnv(imanip_envs.env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes,
+    cls = suite().skill_class(skill)
+    env = ManiSkillEnv(suite().env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes,
                        executor_kwargs=executor_kwargs)
     count = cls.num_variations()
     out = []
@@ -157,13 +156,12 @@ def evaluate_skills(
     may plan differently in another process; ``executor_kwargs=dict(planner="screw")``
     makes every move deterministic.
     """
-    import imanip_envs
+    from ..registry import skills as suite
 
     if episodes <= 0:
         raise ValueError(f"evaluate: episodes must be positive, got {episodes}")
     for skill in skills:
-        if skill not in imanip_envs.SKILLS:
-            raise KeyError(f"unknown skill {skill!r}; known skills: {', '.join(sorted(imanip_envs.SKILLS))}")
+        suite().skill_class(skill)  # an unknown skill is named before any episode runs
     module.eval()
     workers = default_workers() if workers is None else int(workers)
     t0 = time.perf_counter()

@@ -99,10 +99,16 @@ def argmax_voxel(logits: Tensor) -> Tensor:
     return torch.stack([flat // (v * v), (flat // v) % v, flat % v], dim=-1)
 
 
+def flat_voxel_index(ijk: Tensor, v: int) -> Tensor:
+    """(..., 3) voxel indices -> (...) positions in the grid flattened (i, j, k) row-major,
+    the order of ``reshape(-1)`` on a (V, V, V) grid."""
+    return (ijk[..., 0] * v + ijk[..., 1]) * v + ijk[..., 2]
+
+
 def gather_voxels(grid: Tensor, idx: Tensor) -> Tensor:
     """Per-voxel channels (B, C, V, V, V) at indices (B, 3) -> (B, C)."""
     b, c, v = grid.shape[0], grid.shape[1], grid.shape[-1]
-    flat = (idx[:, 0] * v + idx[:, 1]) * v + idx[:, 2]
+    flat = flat_voxel_index(idx, v)
     return grid.reshape(b, c, -1).gather(2, flat.long().view(b, 1, 1).expand(b, c, 1)).squeeze(-1)
 
 
@@ -169,8 +175,7 @@ def voxelize(
     feats = torch.cat([torch.where(valid_f, colors, torch.zeros_like(colors)), rel, valid_f.to(torch.float32)], -1)
 
     ijk = torch.floor(rel * v).clamp_(0, v - 1).to(torch.int64)
-    flat = (ijk[..., 0] * v + ijk[..., 1]) * v + ijk[..., 2]
-    flat = flat + torch.arange(bsz, device=device).unsqueeze(1) * (v**3)
+    flat = flat_voxel_index(ijk, v) + torch.arange(bsz, device=device).unsqueeze(1) * (v**3)
 
     # One 1D index_add_ per channel: on CPU the row-wise (N, 7) form takes a contended
     # parallel path that is ~50x slower with two threads.

@@ -13,6 +13,8 @@ from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from ..models.voxelizer import flat_voxel_index, gather_voxels, voxel_offset
+
 
 class KeyframeActionLoss(LossModule):
     """Cross-entropy on translation, rotation, gripper and collision logits.
@@ -151,8 +153,6 @@ class KeyframeActionLoss(LossModule):
         return loss
 
     def _offset_loss(self, td: TensorDictBase, trans_idx: torch.Tensor, v: int) -> torch.Tensor:
-        from ..models.voxelizer import gather_voxels, voxel_offset
-
         k = self.tensor_keys
         if k.position not in td.keys(include_nested=True):
             raise ValueError(f"KeyframeActionLoss: the actor predicts offsets, the batch lacks {k.position!r}")
@@ -190,7 +190,7 @@ class KeyframeActionLoss(LossModule):
             raise ValueError(f"KeyframeActionLoss: {k.rot_idx!r} has bins outside [0, {rot.shape[-1]})")
 
         trans_flat = trans.reshape(b, -1).float()
-        trans_target = (trans_idx[:, 0] * v + trans_idx[:, 1]) * v + trans_idx[:, 2]
+        trans_target = flat_voxel_index(trans_idx, v)
         loss_trans = F.cross_entropy(trans_flat, trans_target, reduction="none")
         rot = rot.float()
         loss_rot = F.cross_entropy(rot.reshape(b * 3, -1), rot_idx.reshape(-1), reduction="none").view(b, 3).sum(-1)

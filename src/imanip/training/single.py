@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from ..models import factory
-from ..data.batches import DatasetSampler
+from ..data.batches import KeyframeBatches
 from .checkpoint import save_policy
 from .trainer import StageTrainer, TrainConfig
 
@@ -61,7 +61,7 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
     cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, seed=seed, augment=augment, warmup_steps=warmup_steps,
                       grad_clip=grad_clip or None)
     trainer = StageTrainer(
-        module, [KeyframeActionLoss(module)], DatasetSampler(datasets, seed=seed, balance=balance), cfg,
+        module, [KeyframeActionLoss(module)], KeyframeBatches.from_datasets(datasets, seed=seed, balance=balance), cfg,
         checkpoint=out / "trainer.pt", logger=CSVLogger("train", log_dir=str(out / "logs")),
     )
     t = time.perf_counter()

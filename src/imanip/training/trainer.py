@@ -130,7 +130,9 @@ class StageTrainer:
             :class:`~imanip.objectives.KeyframeActionLoss` (which runs the policy); later
             ones read what it wrote. Every ``loss_*`` entry is summed (each module weights
             its own terms).
-        sampler: ``draw(batch_size) -> (samples, instructions)`` with ``state_dict``.
+        sampler: a batch source (:mod:`imanip.data.batches`): ``sample(batch_size)`` -> rows
+            carrying their ``instruction``, with ``state_dict``/``load_state_dict`` (and
+            ``reseed`` for distributed runs).
         checkpoint: where to write the resumable state (None: no checkpoints).
         logger: a TorchRL logger (``log_scalar(name, value, step)``), optional.
     """
@@ -272,8 +274,7 @@ class StageTrainer:
 
     # -- loop -----------------------------------------------------------------------------
     def train_step(self) -> dict:
-        samples, texts = self.sampler.draw(self.local_batch)
-        batch = to_policy_batch(samples, texts, self.bounds, self.voxel_size)
+        batch = to_policy_batch(self.sampler.sample(self.local_batch), self.bounds, self.voxel_size)
         if self.augmentation is not None:
             batch = self.augmentation(batch)
         terms = {}

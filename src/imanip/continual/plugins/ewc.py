@@ -8,7 +8,7 @@ from typing import ClassVar, Optional
 
 from ...objectives.action_loss import KeyframeActionLoss
 from ...objectives.ewc import EWCPenalty, estimate_fisher
-from ...data.batches import DatasetSampler, to_policy_batch
+from ...data.batches import KeyframeBatches, to_policy_batch
 from .base import Plugin, StageContext
 
 
@@ -37,12 +37,11 @@ class EWC(Plugin):
         return [EWCPenalty(ctx.module, self.ewc_weight, fisher=self.fisher, anchor=self.anchor)]
 
     def after_training(self, ctx: StageContext) -> None:
-        sampler = DatasetSampler([ctx.datasets[s] for s in ctx.skills], seed=ctx.seed + 7)
+        source = KeyframeBatches.from_datasets([ctx.datasets[s] for s in ctx.skills], seed=ctx.seed + 7)
         c = ctx.module.policy.config
 
         def draw():
-            rows, texts = sampler.draw(ctx.train.batch_size)
-            return to_policy_batch(rows, texts, c.scene_bounds, c.voxel_size)
+            return to_policy_batch(source.sample(ctx.train.batch_size), c.scene_bounds, c.voxel_size)
 
         fisher = estimate_fisher(ctx.module, KeyframeActionLoss(ctx.module), draw, self.fisher_batches)
         for n, p in ctx.module.named_parameters():

@@ -17,11 +17,11 @@ from typing import ClassVar, Optional
 import torch
 
 from ... import distributed as dist_utils
-from ...data.memory import MixedSampler, ReplayMemory
+from ...data.batches import MixedBatches, to_policy_batch
+from ...data.memory import ReplayMemory
 from ...data.selectors import SELECTORS, SampleStats, make_selector
 from ...files import DataFileError
 from ...objectives.action_loss import KeyframeActionLoss
-from ...data.batches import to_policy_batch
 from .base import Plugin, StageContext
 
 
@@ -52,7 +52,7 @@ class Replay(Plugin):
 
     def batch_source(self, ctx: StageContext, source):
         if len(self.memory):
-            return MixedSampler(source, self.memory, self.memory_fraction)
+            return MixedBatches([source, self.memory], [1.0 - self.memory_fraction, self.memory_fraction])
         return source
 
     def after_training(self, ctx: StageContext) -> None:
@@ -108,7 +108,7 @@ def sample_stats(module, dataset, batch_size: int = 8, needs: tuple = ("loss", "
     for lo in range(0, len(dataset), batch_size):
         rows = dataset.data[lo : lo + batch_size]
         rows = rows.exclude("index") if "index" in rows.keys() else rows
-        batch = to_policy_batch(rows, dataset.instructions_for(rows.get("episode")), cfg.scene_bounds, cfg.voxel_size)
+        batch = to_policy_batch(rows, cfg.scene_bounds, cfg.voxel_size, dataset.instructions_for(rows.get("episode")))
         if "features" in needs:
             feats.append(module(batch.clone()).get("features").float())
         if "loss" in needs:

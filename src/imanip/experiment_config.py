@@ -1,0 +1,178 @@
+"""An experiment's settings, typed and checked when they are given.
+
+Recipes and ``--set key=value`` still speak in plain dicts (``CONFIG``, ``BUDGETS``);
+:meth:`ExperimentConfig.from_dict` turns one into this dataclass, whose ``__post_init__``
+checks every name a user can get wrong (methods, selector, freezing policy, policy size,
+logger, scenario form) and every range, listing the allowed values. Keys a recipe adds for
+itself (``selectors``, ``orders``, ...) travel in ``extra``. A method option left at
+``None`` keeps each method's own value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import typing
+from dataclasses import dataclass, field
+from typing import Optional
+
+LOGGERS = ("csv", "tensorboard", "wandb", "none", "")
+#: the values older configs used for "the method's own value"
+_LEGACY_UNSET = (-1, -1.0, "")
+
+
+@dataclass
+class ExperimentConfig:
+    budget: str = "cpu"
+    scenario: str = "B5-5N1"
+    #: a suite name of the registered skill package, or a suite JSON file
+    suite: str = "paper"
+    #: overrides the suite's order when given
+    skills: list = field(default_factory=list)
+    methods: list = field(default_factory=lambda: ["imanip"])
+    seeds: list = field(default_factory=lambda: [0])
+    demos: int = 20
+    steps: int = 1000
+    base_steps: int = 2000
+    batch_size: int = 4
+    lr: float = 1e-3
+    warmup_steps: int = 100
+    augment: bool = True
+    episodes: int = 25
+    max_keyframes: int = 25
+    policy: str = "cpu"
+    #: a policy.pt trained on the base skills (`imanip train`): every method starts from it,
+    #: and base_steps=0 skips base training (the methods then differ only from stage 1 on)
+    base_policy: Optional[str] = None
+    data_dir: str = "runs/data"
+    logger: str = "csv"
+    # Method options (None: each method's own value).
+    per_keyframe: Optional[int] = None
+    prompt_length: Optional[int] = None
+    extend_dim: Optional[int] = None
+    distill_weight: Optional[float] = None
+    memory_fraction: Optional[float] = None
+    selector: Optional[str] = None
+    freeze: Optional[str] = None
+    #: share of each keyframe index's draws on its keyframe observations (None: uniform)
+    keyframe_share: Optional[float] = None
+    #: replace this experiment's earlier runs in --out (never anything else there)
+    overwrite: bool = False
+    #: rollout videos per skill per stage (RUN/videos/, and the logger)
+    videos: int = 0
+    #: keys a recipe defines for itself
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        from .continual.methods import PRESETS
+        from .continual.plugins import freeze_groups
+        from .data.selectors import SELECTORS
+        from .models.factory import SIZES
+
+        self.skills, self.methods, self.seeds = list(self.skills), list(self.methods), list(self.seeds)
+        unknown = [m for m in self.methods if m not in PRESETS]
+        if unknown or not self.methods:
+            raise ValueError(f"methods {unknown or '[]'}: choose from {sorted(PRESETS)}")
+        if self.policy not in SIZES:
+            raise ValueError(f"policy {self.policy!r}: choose one of {sorted(SIZES)}")
+        if self.logger not in LOGGERS:
+            raise ValueError(f"logger {self.logger!r}: choose one of csv, tensorboard, wandb, none")
+        if not re.fullmatch(r"B\d+(-\d+N\d+)?", self.scenario):
+            raise ValueError(f"scenario {self.scenario!r}: expected the form Bn-kNm (e.g. B5-5N1)")
+        if self.selector not in (None, "none") and self.selector not in SELECTORS:
+            raise ValueError(f"selector {self.selector!r}: choose one of {sorted(SELECTORS)} or none")
+        if self.freeze is not None:
+            freeze_groups(self.freeze if "," not in self.freeze else tuple(self.freeze.split(",")))
+        for key, low in (("demos", 1), ("steps", 0), ("base_steps", 0), ("batch_size", 1), ("warmup_steps", 0),
+                         ("episodes", 1), ("max_keyframes", 1), ("videos", 0)):
+            if int(getattr(self, key)) < low:
+                raise ValueError(f"{key} must be >= {low}, got {getattr(self, key)}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if not self.seeds or any(not isinstance(s, int) for s in self.seeds):
+            raise ValueError(f"seeds must be a non-empty list of integers, got {self.seeds}")
+        for key, low in (("per_keyframe", 1), ("prompt_length", 0), ("extend_dim", 0)):
+            value = getattr(self, key)
+            if value is not None and value < low:
+                raise ValueError(f"{key} must be >= {low} (or unset), got {value}")
+        for key in ("distill_weight", "memory_fraction", "keyframe_share"):
+            value = getattr(self, key)
+            if value is not None and value < 0:
+                raise ValueError(f"{key} must be >= 0 (or unset), got {value}")
+
+    @classmethod
+    def field_types(cls) -> dict:
+        hints = typing.get_type_hints(cls)
+        return {f.name: hints[f.name] for f in dataclasses.fields(cls) if f.name != "extra"}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ExperimentConfig":
+        if isinstance(data, cls):
+            return data
+        names = set(cls.field_types())
+        known = {k: (None if v in _LEGACY_UNSET and not isinstance(v, bool) else v)
+                 for k, v in data.items() if k in names}
+        for key in ("base_policy",):
+            if known.get(key) == "":
+                known[key] = None
+        extra = dict(data.get("extra", {}), **{k: v for k, v in data.items() if k not in names and k != "extra"})
+        return cls(**known, extra=extra)
+
+    def to_dict(self) -> dict:
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "extra"}
+        return dict(out, **self.extra)
+
+    def method_options(self) -> dict:
+        """The method options that were set, as ``Method.configure`` takes them."""
+        out = {}
+        for key in ("per_keyframe", "prompt_length", "extend_dim", "distill_weight", "memory_fraction", "selector"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        if self.freeze is not None:
+            out["freeze"] = self.freeze if "," not in self.freeze else tuple(self.freeze.split(","))
+        return out
+
+
+def coerce(key: str, text: str, default):
+    """``--set key=text`` as the type of the experiment field ``key`` (or of ``default``)."""
+    kind = ExperimentConfig.field_types().get(key)
+    optional = kind is not None and type(None) in typing.get_args(kind)
+    if optional and text.lower() in ("none", "null", ""):
+        return None
+    if optional:
+        kind = next(a for a in typing.get_args(kind) if a is not type(None))
+    if kind in (int, float, bool, str):
+        default = kind(0) if kind is not str else ""
+    try:
+        if isinstance(default, bool):
+            if text.lower() in ("1", "true", "yes", "on"):
+                return True
+            if text.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if isinstance(default, int):
+            return int(text)
+        if isinstance(default, float):
+            return float(text)
+        if isinstance(default, (list, tuple)):
+            items = [t.strip() for t in text.split(",") if t.strip()]
+            if (default and isinstance(default[0], int)) or key == "seeds":
+                return [int(t) for t in items]
+            return items
+        return text
+    except ValueError:
+        name = kind.__name__ if isinstance(kind, type) else type(default).__name__
+        raise ValueError(f"--set {key}={text}: expected {name}{' or none' if optional else ''}") from None
+
+
+#: budget presets of the paper-experiment recipes (a recipe may override them); the
+#: quickstart's smoke budget is the same, its cpu budget smaller (two base skills)
+SMOKE_BUDGET = dict(demos=1, base_steps=10, steps=5, batch_size=2, warmup_steps=2, episodes=1, max_keyframes=4)
+STUDY_BUDGETS = {
+    "smoke": SMOKE_BUDGET,
+    "cpu": dict(demos=20, base_steps=6000, steps=2000, batch_size=4, warmup_steps=200, episodes=25),
+    "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper"),
+}
+
+#: every key an experiment understands, with its default (recipes add their own on top)
+EXPERIMENT_KEYS = ExperimentConfig().to_dict()

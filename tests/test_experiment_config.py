@@ -1,0 +1,43 @@
+"""An experiment's settings are a typed dataclass, checked when given."""
+
+import pytest
+
+from imanip.experiment import method_from
+from imanip.experiment_config import EXPERIMENT_KEYS, ExperimentConfig, coerce
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(methods=["imanp"]), r"methods \['imanp'\].*imanip"),
+    (dict(selector="herd"), "selector 'herd'.*herding"),
+    (dict(freeze="all"), "unknown freezing policy"),
+    (dict(logger="mlflow"), "logger 'mlflow'.*tensorboard"),
+    (dict(scenario="5-5"), "form Bn-kNm"),
+    (dict(policy="huge"), "policy 'huge'.*paper"),
+    (dict(batch_size=0), "batch_size must be >= 1"),
+    (dict(lr=0.0), "lr must be > 0"),
+    (dict(per_keyframe=0), "per_keyframe must be >= 1"),
+    (dict(seeds=[]), "seeds"),
+])
+def test_every_wrong_name_or_range_is_refused_with_what_is_allowed(change, message):
+    with pytest.raises(ValueError, match=message):
+        ExperimentConfig.from_dict(dict(EXPERIMENT_KEYS, **change))
+
+
+def test_unset_method_options_keep_each_methods_own_and_recipe_keys_travel_along():
+    legacy = dict(EXPERIMENT_KEYS, per_keyframe=-1, distill_weight=-1.0, selector="", base_policy="", orders=["a"])
+    cfg = ExperimentConfig.from_dict(legacy)
+    assert cfg.per_keyframe is None and cfg.selector is None and cfg.base_policy is None
+    assert cfg.extra == {"orders": ["a"]} and cfg.to_dict()["orders"] == ["a"]
+    assert method_from(cfg, "imanip") == method_from(EXPERIMENT_KEYS, "imanip")
+    tuned = ExperimentConfig(methods=["finetune", "imanip"], per_keyframe=3, distill_weight=0.0)
+    assert method_from(tuned, "imanip").option("per_keyframe") == 3
+    assert method_from(tuned, "imanip").plugin("distillation") is None
+    assert method_from(tuned, "finetune").plugins == (), "a replay option alone does not add replay"
+
+
+def test_set_values_are_read_as_the_fields_types():
+    assert coerce("per_keyframe", "3", None) == 3 and coerce("per_keyframe", "none", None) is None
+    assert coerce("distill_weight", "0.05", None) == 0.05 and coerce("base_policy", "runs/p.pt", None) == "runs/p.pt"
+    assert coerce("seeds", "0,1", [0]) == [0, 1] and coerce("augment", "off", True) is False
+    with pytest.raises(ValueError, match="expected int or none"):
+        coerce("per_keyframe", "two", None)
