@@ -111,3 +111,14 @@ def test_a_second_process_is_kept_out_of_a_locked_folder(tmp_path):
                 pass
     with folder_lock(tmp_path / "run"):  # released on exit
         pass
+
+
+def test_any_random_bytes_give_the_one_error(tmp_path):
+    import random
+
+    rng = random.Random(0)
+    for i in range(200):
+        path = tmp_path / f"noise{i}.pt"
+        path.write_bytes(bytes(rng.getrandbits(8) for _ in range(rng.choice([1, 7, 64, 512, 4096]))))
+        with pytest.raises(DataFileError):
+            load_tensors(path)

@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 import pickle
+import struct
 import tempfile
 import zipfile
 from contextlib import contextmanager
@@ -145,7 +146,10 @@ def load_tensors(path: str | os.PathLike, what: str = "checkpoint") -> Any:
             f"it was written by an older imanip or by something else: re-create the {what} "
             f"({str(exc).splitlines()[0][:160]})"
         ) from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+    # Random bytes reach the legacy unpickler, which fails in many ways (IndexError,
+    # KeyError, struct.error ...): every one of them is a damaged file.
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, IndexError, KeyError, TypeError,
+            AttributeError, struct.error, MemoryError, OverflowError) as exc:
         first = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
         raise DataFileError(f"{path}: truncated or not a {what} written by torch.save ({first})") from None
 
