@@ -52,13 +52,14 @@ def step(out: Path) -> None:
     sampler = KeyframeBatches.from_datasets([datasets()["s0"]], seed=3)
     cfg = TrainConfig(steps=1, batch_size=4, warmup_steps=0, optimizer="sgd", augment=False, progress=False, seed=3)
     drawn = []
-    original = sampler.gather
+    original = sampler.sampler.sample
 
-    def spy(flat):
-        drawn.extend(flat.tolist())
-        return original(flat)
+    def spy(storage, batch_size):  # the rows this rank's TorchRL sampler draws
+        index, info = original(storage, batch_size)
+        drawn.extend(index.tolist())
+        return index, info
 
-    sampler.gather = spy
+    sampler.sampler.sample = spy
     StageTrainer(module, [KeyframeActionLoss(module)], sampler, cfg).fit(resume=False)
     torch.save(dict(weights=module.policy.state_dict(), drawn=drawn), out / f"step_rank{distributed.rank()}.pt")
 
