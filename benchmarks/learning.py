@@ -13,7 +13,10 @@ and prints, one JSON object per line:
 * ``{"eval": ...}`` at each ``--eval-at`` step and at the end: the offline match per head
   (translation within one voxel, rotation within one bin, gripper, collision, all) on
   the training samples and, with ``--heldout-demos N``, on N demos per skill recorded from
-  seeds the training demos never used (``--heldout-seed``);
+  seeds the training demos never used (``--heldout-seed``); ``train_keyframes`` and
+  ``heldout_keyframes`` repeat it on the keyframe observations alone, the states a
+  closed-loop rollout stands in, with ``stays``: how often the policy sends the tool to
+  where it already stands although its target is elsewhere (what ends rollouts "stuck");
 * last, the summary: ``{"train": {...}, "heldout": {...}, "closed_loop": {skill: rate},
   "curve": [...], "evals": [...], ...}``; ``closed_loop`` with ``--episodes N`` (N
   closed-loop episodes per skill on the evaluation seeds, disjoint from both).
@@ -100,6 +103,14 @@ def subsample(ds, limit: int, seed: int):
     return ds.take(torch.randperm(len(ds), generator=torch.Generator().manual_seed(seed))[:limit].sort().values)
 
 
+def keyframe_observations(ds, limit: int, seed: int):
+    """The dataset's keyframe observations (at most ``limit``, a fixed random choice); None
+    for datasets recorded before they were marked."""
+    if "is_keyframe_obs" not in ds.data.keys():
+        return None
+    return subsample(ds.take(ds.data["is_keyframe_obs"].reshape(-1).bool()), limit, seed)
+
+
 def match_over(module, sets) -> dict:
     from imanip.evaluation.offline import HEADS as MATCH_HEADS
     from imanip.evaluation.offline import action_match
@@ -107,7 +118,8 @@ def match_over(module, sets) -> dict:
     per = {d.skill: action_match(module, d, batch=16) for d in sets}
     n = sum(r["samples"] for r in per.values())
     out = {h: round(sum(r[h] * r["samples"] for r in per.values()) / max(n, 1), 4) for h in MATCH_HEADS}
-    out["position_error_m"] = round(sum(r["position_error_m"] * r["samples"] for r in per.values()) / max(n, 1), 4)
+    for key in ("position_error_m", "stays"):
+        out[key] = round(sum(r[key] * r["samples"] for r in per.values()) / max(n, 1), 4)
     out["samples"] = n
     out["per_skill_all"] = {s: round(r["all"], 4) for s, r in per.items()}
     return out
@@ -139,12 +151,15 @@ def main(argv=None) -> int:
     p.add_argument("--balance", default="keyframe", choices=("keyframe", "uniform"))
     p.add_argument("--keyframe-share", type=float, default=None,
                    help="share of each keyframe group's draws on its keyframe observation (default: uniform in the group)")
+    p.add_argument("--arrival-radius", type=float, default=None,
+                   help="never draw demo-augmentation frames within this many metres of their target keyframe")
     p.add_argument("--config", default="cpu", choices=("cpu", "paper"))
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
     p.add_argument("--episodes", type=int, default=0, help="closed-loop episodes per skill at the end")
     p.add_argument("--max-keyframes", type=int, default=25)
+    p.add_argument("--eval-workers", type=int, default=0, help="closed-loop worker processes (0: one per core)")
     p.add_argument("--checkpoint", default="", help="resumable trainer state (written every --checkpoint-every)")
     p.add_argument("--checkpoint-every", type=int, default=500)
     p.add_argument("--resume", action="store_true")
@@ -176,7 +191,8 @@ def main(argv=None) -> int:
     curve, evals = [], []
     trainer = StageTrainer(
         module, [KeyframeActionLoss(module)],
-        KeyframeBatches.from_datasets(train_sets, seed=args.seed, balance=args.balance, keyframe_share=args.keyframe_share),
+        KeyframeBatches.from_datasets(train_sets, seed=args.seed, balance=args.balance, keyframe_share=args.keyframe_share,
+                                       arrival_radius=args.arrival_radius),
         cfg,
         checkpoint=args.checkpoint or None, extra_state=lambda: dict(curve=curve, evals=evals),
     )
@@ -195,6 +211,8 @@ def main(argv=None) -> int:
 
     eval_train = [subsample(d, args.eval_samples, args.seed) for d in train_sets]
     eval_held = [subsample(d, args.eval_samples, args.seed) for d in held_sets]
+    key_train = [k for k in (keyframe_observations(d, args.eval_samples, args.seed) for d in train_sets) if k]
+    key_held = [k for k in (keyframe_observations(d, args.eval_samples, args.seed) for d in held_sets) if k]
     eval_at = sorted({int(s) for s in args.eval_at.split(",") if s.strip()} | {args.steps})
     done_evals = {e["step"] for e in evals}
     print(json.dumps(dict(
@@ -205,8 +223,12 @@ def main(argv=None) -> int:
 
     def evaluate(step):
         row = dict(step=step, train_s=round(train_s, 1), train=match_over(module, eval_train))
+        if key_train:
+            row["train_keyframes"] = match_over(module, key_train)
         if eval_held:
             row["heldout"] = match_over(module, eval_held)
+        if key_held:
+            row["heldout_keyframes"] = match_over(module, key_held)
         evals.append(row)
         print(json.dumps({"eval": row}), flush=True)
 
@@ -244,14 +266,13 @@ def main(argv=None) -> int:
     skills = [d.skill for d in train_sets]
     if args.save:
         save_policy(module, args.save, skills=skills, bounds=bounds)
-    summary = dict(train=evals[-1]["train"])
-    if held_sets:
-        summary["heldout"] = evals[-1]["heldout"]
+    summary = {k: v for k, v in evals[-1].items() if k not in ("step", "train_s")}
     if args.episodes:
         from imanip.evaluation import evaluate_skills
 
         module.eval()
-        results = evaluate_skills(module, skills, args.episodes, max_keyframes=args.max_keyframes, workers=1)
+        results = evaluate_skills(module, skills, args.episodes, max_keyframes=args.max_keyframes,
+                                  workers=args.eval_workers or os.cpu_count() or 1)
         seconds = results.pop("_seconds")
         summary["closed_loop"] = {s: r["success"] for s, r in results.items()}
         summary["closed_loop_detail"] = dict(

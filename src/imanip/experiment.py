@@ -13,6 +13,21 @@ from pathlib import Path
 from typing import Optional
 
 from .experiment_config import EXPERIMENT_KEYS, ExperimentConfig  # noqa: F401 (EXPERIMENT_KEYS: for recipes)
+from . import distributed as dist_utils
+from .continual import ContinualLearner, LearnerConfig, Scenario
+from .continual.methods import preset
+from .continual.plugins import PLUGINS
+from .data.dataset import KeyframeDataset, LEGACY_BUFFER
+from .data.recording import record_skill
+from .evaluation import evaluate_skills
+from .evaluation.video import read_video
+from .files import atomic_write_json, atomic_write_text, claim_output, load_tensors, read_json
+from .registry import skills
+from .report.compare import compare_runs, comparison_table
+from .report.plots import write_plots
+from .report.tables import markdown_report, success_table
+from .suite import Suite
+from .training.trainer import TrainConfig
 
 
 def log(msg: str) -> None:
@@ -21,8 +36,6 @@ def log(msg: str) -> None:
 
 def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, keyframes: str = "waypoints") -> dict:
     """Record ``demos`` demos per skill once; later calls load them from ``data_dir``."""
-    from .data.dataset import KeyframeDataset
-    from .data.recording import record_skill
 
     out = {}
     for skill in skills:
@@ -30,8 +43,6 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, ke
         suffix = "" if keyframes == "waypoints" else f"_{keyframes}"
         path = Path(data_dir) / f"{skill}_{demos}demos_seed{seed}{suffix}"
         if (path / "meta.json").is_file():
-            from .data.dataset import LEGACY_BUFFER
-
             if (path / LEGACY_BUFFER).is_dir():
                 # Our own cache in the pickled layout older versions wrote: record it anew.
                 log(f"{path} was recorded in the older TorchRL-buffer layout: re-recording")
@@ -74,8 +85,6 @@ def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: 
     and send them to the run's logger (the learner passes ``stage``, ``out``, ``logger``)."""
     from tqdm import tqdm
 
-    from .evaluation import evaluate_skills
-
     cache: dict = {}
 
     def evaluate(module, skills, stage=None, out=None, logger=None):
@@ -102,8 +111,6 @@ def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: 
         finally:
             bar.close()
         if filming and logger is not None and hasattr(logger, "log_video"):
-            from .evaluation.video import read_video
-
             for s in todo:
                 for k, path in enumerate(res[s].get("videos", [])):
                     logger.log_video(f"video/{s}_{k}", read_video(path)[None], step=int(stage))
@@ -132,8 +139,6 @@ def method_from(cfg, name: str):
 
     An experiment's options apply to every method it runs: a plugin's own options (say
     ``per_keyframe``) only to the methods that have the plugin; main options switch it on."""
-    from .continual.methods import preset
-    from .continual.plugins import PLUGINS
 
     changes = ExperimentConfig.from_dict(cfg).method_options()
     method = preset(name)
@@ -145,8 +150,6 @@ def method_from(cfg, name: str):
 def skill_order(cfg) -> list[str]:
     """The experiment's skills in order: its ``skills``, else its suite's (a registered
     suite name or a suite JSON file), each checked against the registered skills."""
-    from .registry import skills
-    from .suite import Suite
 
     get = cfg.get if isinstance(cfg, dict) else (lambda k, d=None: getattr(cfg, k, d))
     suites = skills().suites
@@ -165,11 +168,6 @@ def skill_order(cfg) -> list[str]:
 
 
 def finish_run(doc: dict, run_dir: Path) -> Path:
-    from .report.plots import write_plots
-    from .report.tables import markdown_report
-
-    from .files import atomic_write_text
-
     report = run_dir / "report.md"
     atomic_write_text(report, markdown_report(doc))
     write_plots(doc, run_dir / "plots")
@@ -186,21 +184,13 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
     Under ``torchrun`` every rank calls this: rank 0 records the demos (the others load
     them), and writes results, reports and plots.
     """
-    from . import distributed as dist_utils
-    from .continual import ContinualLearner, LearnerConfig, Scenario
-    from .report.compare import comparison_table, compare_runs
-    from .report.tables import success_table
-    from .training.trainer import TrainConfig
 
     out = Path(out)
-    from .registry import skills
 
     cfg = ExperimentConfig.from_dict(cfg)
     scenario = Scenario.parse(cfg.scenario, skill_order(cfg), known=skills().classes)
     methods = [method_from(cfg, m) for m in cfg.methods]
     if dist_utils.is_main():
-        from .files import claim_output
-
         owned = [f"{m.name}_seed{seed}" for m in methods for seed in cfg.seeds] + ["comparison.md"]
         claim_output(out, owned, overwrite=overwrite or cfg.overwrite, command="imanip run",
                      resumable=resume)
@@ -217,8 +207,6 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                 raise ValueError(f"{run_dir}: holds results from another run; choose another --out")
             done = run_dir / "run.pt"
             if done.exists() and resume:
-                from .files import load_tensors, read_json
-
                 if load_tensors(done, "run checkpoint").get("completed") == len(scenario):
                     docs.append(read_json(run_dir / "results.json", "results file"))
                     if main:
@@ -229,7 +217,8 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                 augment=cfg.augment, seed=int(seed),
             )
             lcfg = LearnerConfig(train=train, base_steps=cfg.base_steps, policy=cfg.policy, seed=int(seed),
-                                 base_policy=cfg.base_policy, keyframe_share=cfg.keyframe_share)
+                                 base_policy=cfg.base_policy, keyframe_share=cfg.keyframe_share,
+                                 arrival_radius=cfg.arrival_radius)
             log(f"{method.name} seed {seed} on {scenario.spec}: {list(scenario.skills)}")
             learner = ContinualLearner(
                 scenario, method, datasets, evaluate, run_dir,
@@ -240,7 +229,6 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
             docs.append(doc)
             if not main:
                 continue
-            from .files import atomic_write_json
 
             atomic_write_json(run_dir / "results.json", doc)
             report = finish_run(doc, run_dir)
@@ -249,7 +237,6 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
             print(f"\nreport: {report}")
     if len(docs) > 1 and main:
         table = comparison_table(compare_runs(docs))
-        from .files import atomic_write_text
 
         atomic_write_text(out / "comparison.md", table + "\n")
         print("\n" + table + f"\n\ncomparison: {out / 'comparison.md'}")

@@ -16,6 +16,11 @@ import typing
 from dataclasses import dataclass, field
 from typing import Optional
 
+from .continual.methods import PRESETS
+from .continual.plugins import freeze_groups
+from .data.selectors import SELECTORS
+from .models.factory import SIZES
+
 LOGGERS = ("csv", "tensorboard", "wandb", "none", "")
 #: the values older configs used for "the method's own value"
 _LEGACY_UNSET = (-1, -1.0, "")
@@ -56,6 +61,8 @@ class ExperimentConfig:
     freeze: Optional[str] = None
     #: share of each keyframe index's draws on its keyframe observations (None: uniform)
     keyframe_share: Optional[float] = None
+    #: never draw demo-augmentation frames within this many metres of their target (None: all)
+    arrival_radius: Optional[float] = None
     #: replace this experiment's earlier runs in --out (never anything else there)
     overwrite: bool = False
     #: rollout videos per skill per stage (RUN/videos/, and the logger)
@@ -64,11 +71,6 @@ class ExperimentConfig:
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        from .continual.methods import PRESETS
-        from .continual.plugins import freeze_groups
-        from .data.selectors import SELECTORS
-        from .models.factory import SIZES
-
         self.skills, self.methods, self.seeds = list(self.skills), list(self.methods), list(self.seeds)
         unknown = [m for m in self.methods if m not in PRESETS]
         if unknown or not self.methods:
@@ -95,7 +97,7 @@ class ExperimentConfig:
             value = getattr(self, key)
             if value is not None and value < low:
                 raise ValueError(f"{key} must be >= {low} (or unset), got {value}")
-        for key in ("distill_weight", "memory_fraction", "keyframe_share"):
+        for key in ("distill_weight", "memory_fraction", "keyframe_share", "arrival_radius"):
             value = getattr(self, key)
             if value is not None and value < 0:
                 raise ValueError(f"{key} must be >= 0 (or unset), got {value}")

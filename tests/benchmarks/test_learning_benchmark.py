@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 from synthetic_data import synthetic_dataset
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -21,9 +22,12 @@ def _lines(capsys):
     return [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
 
 
+@pytest.mark.slow
 def test_prints_a_curve_offline_match_per_head_and_resumes(tmp_path, capsys):
     bench = _bench()
-    data = synthetic_dataset(n=8).save(tmp_path / "toy")
+    toy = synthetic_dataset(n=8)
+    toy.data["is_keyframe_obs"] = torch.arange(8) < 4
+    data = toy.save(tmp_path / "toy")
     ckpt = tmp_path / "trainer.pt"
     args = ["--data", str(data), "--steps", "4", "--eval-at", "2", "--log-every", "2", "--no-augment", "--threads", "1",
             "--checkpoint", str(ckpt), "--checkpoint-every", "2", "--out", str(tmp_path / "out.json")]
@@ -31,6 +35,8 @@ def test_prints_a_curve_offline_match_per_head_and_resumes(tmp_path, capsys):
     summary = _lines(capsys)[-1]
     assert set(summary["train"]) >= {"trans", "rot", "grip", "collision", "all", "position_error_m"}
     assert all(0.0 <= summary["train"][h] <= 1.0 for h in ("trans", "rot", "grip", "collision", "all"))
+    # the keyframe observations alone, with how often the policy predicts where the tool stands
+    assert summary["train_keyframes"]["samples"] == 4 and 0.0 <= summary["train_keyframes"]["stays"] <= 1.0
     assert [c["step"] for c in summary["curve"]] == [2, 4]
     assert {"loss_trans", "loss_rot", "loss_grip", "grad_norm"} <= set(summary["curve"][0])
     assert [e["step"] for e in summary["evals"]] == [2, 4]

@@ -3,11 +3,13 @@
 Before GroupNorm in the conv stacks and the standardised proprio reaching the heads,
 this model stayed at 11-39% after 400 steps (the gripper at its label prior).
 
-Marked slow: on a CPU without native bf16 the 400 steps take 9 minutes (555 s in one full
-suite run), more than the rest of the suite's slowest tests together. In that run, in
-float32 and with the per-stage seeding, the gripper head fitted 17 of the 18 samples at
-400 steps (every other head 100 %); with bf16 autocast and the old seeding it had fitted
-all 18 by step 300. Run it with ``pytest -m slow``.
+The demo's frames that already stand at their target keyframe are left out, as in
+training (``arrival_radius``): they look like the next keyframe observation but carry the
+other label, so no policy can fit both, and the closed loop never visits them. Without
+that, in float32, the gripper head fitted 17 of the 18 samples at 400 steps.
+
+Marked slow: on a CPU without native bf16 the 400 steps take several minutes. Run it with
+``pytest -m slow`` (``.ci/run`` does).
 """
 
 import pytest
@@ -21,6 +23,7 @@ from imanip.training.single import make_policy
 from imanip.training.trainer import StageTrainer, TrainConfig
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
+ARRIVAL_RADIUS = 0.03
 
 
 def test_cpu_policy_fits_one_turn_tap_demo_within_400_steps(simulator):
@@ -29,11 +32,14 @@ def test_cpu_policy_fits_one_turn_tap_demo_within_400_steps(simulator):
     module = make_policy("cpu", meta["bounds"], seed=0, datasets=[demo])
     cfg = TrainConfig(steps=400, batch_size=4, lr=1e-3, warmup_steps=100, augment=False, progress=False,
                       checkpoint_every=0)
-    trainer = StageTrainer(module, [KeyframeActionLoss(module)], KeyframeBatches.from_datasets([demo], seed=0), cfg)
+    batches = KeyframeBatches.from_datasets([demo], seed=0, arrival_radius=ARRIVAL_RADIUS)
+    trainer = StageTrainer(module, [KeyframeActionLoss(module)], batches, cfg)
+    drawn = demo.take(~batches.sampler.arrived(demo.data, len(demo)))
+    assert 0 < len(drawn) < len(demo)
     history = []
     for stop in (200, 300, 400):
         trainer.fit(resume=False, stop_after=stop - trainer.step)
-        match = action_match(module, demo, batch=16)
+        match = action_match(module, drawn, batch=16)
         history.append((trainer.step, match["all"]))
         if match["all"] == 1.0:
             break

@@ -73,6 +73,8 @@ class LearnerConfig:
     memory_capacity: int = 100_000
     #: share of each keyframe index's draws on its keyframe observations (None: uniform within)
     keyframe_share: Optional[float] = None
+    #: demo-augmentation frames this close (metres) to their target are never drawn (None: all are)
+    arrival_radius: Optional[float] = None
 
 
 def stage_seed(seed: int, stage: int) -> int:
@@ -145,7 +147,7 @@ class ContinualLearner:
                  policy_config=policy["config"], seed=self.config.seed),
         )
         for p in self.plugins:
-            p.committed(self.out)
+            p.committed(self.out, plugins[p.kind or type(p).__name__])
         self._write_results(results)
 
     def _results_doc(self, stages: list) -> dict:
@@ -228,7 +230,8 @@ class ContinualLearner:
             ctx.skills = skills
             source = KeyframeBatches.from_datasets([self.datasets[s] for s in skills], seed=cfg.seed,
                                                    skill_ids=[self.skill_ids[s] for s in skills],
-                                                   keyframe_share=self.config.keyframe_share)
+                                                   keyframe_share=self.config.keyframe_share,
+                                                   arrival_radius=self.config.arrival_radius)
             for p in self.plugins:
                 source = p.batch_source(ctx, source)
             losses = [KeyframeActionLoss(module)] + [loss for p in self.plugins for loss in p.losses(ctx)]

@@ -23,6 +23,7 @@ from torchrl.data import TensorDictReplayBuffer, TensorStorage
 
 from ..envs.camera import depth_to_points
 from ..models.voxelizer import point_to_voxel_index
+from .columns import in_memory
 from .sampling import KeyframeSampler
 
 
@@ -76,11 +77,6 @@ def instruction_list(samples: TensorDictBase) -> list[str]:
     return [texts] * samples.shape[0] if isinstance(texts, str) else list(texts)
 
 
-def _plain(rows: TensorDictBase) -> TensorDict:
-    rows = rows.exclude("index") if "index" in rows.keys() else rows
-    return rows.to_tensordict() if hasattr(rows, "to_tensordict") else rows
-
-
 class KeyframeBatches:
     """A batch source: rows in a TorchRL replay buffer, drawn by ``sampler``, each batch
     carrying its instructions.
@@ -102,7 +98,7 @@ class KeyframeBatches:
         return len(self.buffer)
 
     def sample(self, batch_size: int) -> TensorDict:
-        rows = _plain(self.buffer.sample(int(batch_size)))
+        rows = in_memory(self.buffer.sample(int(batch_size)))
         texts = [self.instructions[int(i)] for i in rows.get("instruction_id").reshape(-1)]
         out = rows.exclude("instruction_id")
         out["instruction"] = NonTensorStack.from_list(texts)
@@ -123,7 +119,8 @@ class KeyframeBatches:
 
     @classmethod
     def from_datasets(cls, datasets: Sequence, skill_ids: Optional[Sequence[int]] = None, seed: int = 0,
-                      balance: str = "keyframe", keyframe_share: Optional[float] = None, sampler=None):
+                      balance: str = "keyframe", keyframe_share: Optional[float] = None, sampler=None,
+                      arrival_radius: Optional[float] = None):
         """The rows of several skills' datasets in one storage (read into memory once);
         ``skill_ids`` are written into each dataset's rows (default: its position)."""
         if not datasets:
@@ -133,7 +130,8 @@ class KeyframeBatches:
             raise ValueError(f"KeyframeBatches.from_datasets: {len(datasets)} datasets but {len(skill_ids)} skill ids")
         rows, table = dataset_rows(datasets, skill_ids)
         if sampler is None:
-            sampler = KeyframeSampler(balance=balance, keyframe_share=keyframe_share, seed=seed)
+            sampler = KeyframeSampler(balance=balance, keyframe_share=keyframe_share, seed=seed,
+                                      arrival_radius=arrival_radius)
         return cls(TensorStorage(rows), table, sampler)
 
 
@@ -141,7 +139,7 @@ def dataset_rows(datasets: Sequence, skill_ids: Sequence[int]) -> tuple[TensorDi
     """The datasets' rows with ``skill_id`` and ``instruction_id`` (into the returned table)."""
     parts, table = [], []
     for ds, sid in zip(datasets, skill_ids):
-        rows = _plain(ds.data[:])
+        rows = in_memory(ds.data[:])
         n = rows.shape[0]
         texts = ds.instructions_for(rows.get("episode"))
         ids = []
@@ -171,6 +169,9 @@ class MixedBatches:
         """Rows per source: the shares rounded, every source with a positive share and rows
         to give at least one (when the batch allows)."""
         live = [i for i, (s, p) in enumerate(zip(self.sources, self.shares)) if p > 0 and len(s)]
+        if not live:
+            raise RuntimeError(f"MixedBatches: no source with a positive share holds rows (sizes "
+                               f"{[len(s) for s in self.sources]}, shares {self.shares})")
         counts = [0] * len(self.sources)
         for i in live:
             counts[i] = int(round(batch_size * self.shares[i]))

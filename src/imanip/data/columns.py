@@ -31,6 +31,13 @@ _NUMPY = {torch.uint8: np.uint8, torch.int8: np.int8, torch.int16: np.int16, tor
           torch.bool: np.bool_}
 
 
+def in_memory(rows) -> TensorDict:
+    """Rows of a dataset (memory-mapped) or of a replay buffer as a plain in-memory
+    TensorDict, without the buffer's ``index`` column."""
+    rows = rows.exclude("index") if "index" in rows.keys() else rows
+    return rows.to_tensordict() if hasattr(rows, "to_tensordict") else rows
+
+
 def _file_name(key: tuple) -> str:
     return ".".join(key) + ".npy"
 

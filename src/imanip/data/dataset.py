@@ -25,7 +25,8 @@ import torch
 from tensordict import TensorDict
 
 from ..files import DataFileError, atomic_folder, atomic_write_json, claim_output, read_json
-from .columns import read_columns, write_columns
+from .columns import in_memory, read_columns, write_columns
+from ..doctor import PACKAGES, package_version
 
 META = "meta.json"
 COLUMNS = "columns"
@@ -52,8 +53,6 @@ REQUIRED_KEYS = [
 
 
 def _versions() -> dict:
-    from ..doctor import PACKAGES, package_version
-
     return {name: package_version(name) for name in PACKAGES}
 
 
@@ -136,9 +135,7 @@ class KeyframeDataset:
         rows = torch.as_tensor(rows)
         if rows.dtype == torch.bool:
             rows = torch.nonzero(rows.reshape(-1)).squeeze(-1)
-        data = self.data[rows]
-        data = data.to_tensordict() if hasattr(data, "to_tensordict") else data
-        data = data.exclude("index") if "index" in data.keys() else data
+        data = in_memory(self.data[rows])
         return KeyframeDataset(data, dict(self.meta, samples=int(rows.numel()), **meta))
 
     def first_episodes(self, count: int) -> "KeyframeDataset":

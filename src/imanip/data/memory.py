@@ -23,7 +23,8 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage
 
 from ..files import DataFileError, atomic_folder, atomic_write_json, read_json
-from .batches import KeyframeBatches, _plain
+from .batches import KeyframeBatches
+from .columns import in_memory
 from .columns import read_columns, write_columns
 
 STATE = "memory.json"
@@ -51,7 +52,7 @@ class ReplayMemory(KeyframeBatches):
             raise ValueError(f"ReplayMemory.add: {n} samples but {len(instructions)} instructions")
         if len(self) + n > self.capacity:
             raise ValueError(f"ReplayMemory: {len(self)} + {n} exemplars exceed the capacity {self.capacity}")
-        rows = _plain(samples).clone()
+        rows = in_memory(samples).clone()
         rows.set("skill_id", torch.full((n,), skill_id, dtype=torch.long))
         rows.set("instruction_id", torch.tensor([self._instruction_id(t) for t in instructions], dtype=torch.long))
         self.skills[int(skill_id)] = skill
@@ -69,7 +70,7 @@ class ReplayMemory(KeyframeBatches):
         with atomic_folder(path) as tmp:
             if len(self):
                 # Only the filled rows: the storage is allocated at full capacity.
-                write_columns(_plain(self.buffer[: len(self)]), tmp / ROWS)
+                write_columns(in_memory(self.buffer[: len(self)]), tmp / ROWS)
             sampler = self.sampler.state_dict() if hasattr(self.sampler, "state_dict") else {}
             atomic_write_json(tmp / STATE, dict(
                 capacity=self.capacity, seed=self.seed, size=len(self), instructions=self.instructions,

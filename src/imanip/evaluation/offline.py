@@ -12,6 +12,10 @@ from typing import Mapping
 
 import torch
 
+from ..data.batches import to_policy_batch
+from ..models.actions import decode_action
+from ..observation import TCP_SLICE
+
 
 HEADS = ("trans", "rot", "grip", "collision", "all")
 
@@ -21,15 +25,17 @@ def action_match(module, dataset, batch: int = 8) -> dict:
     """Per head, the fraction of the dataset's samples the greedy action gets right:
     ``trans`` (within one voxel), ``rot`` (every axis within one bin), ``grip``,
     ``collision``, ``all`` (all four), plus ``position_error_m`` (mean distance of the
-    decoded position to the keyframe's) and ``samples``."""
-    from ..models.actions import decode_action
-    from ..data.batches import to_policy_batch
+    decoded position to the keyframe's), ``samples`` and ``stays``: of the samples whose
+    target lies more than two voxels from the tool, the fraction where the policy sends the
+    tool to within one voxel of where it stands (in closed loop: "stuck")."""
 
     cfg = module.policy.config
     was_training = module.training
     module.eval()
     hits = {h: 0 for h in HEADS}
     err, n = 0.0, len(dataset)
+    voxel = (cfg.scene_bounds[3] - cfg.scene_bounds[0]) / cfg.voxel_size
+    away = stays = 0
     for lo in range(0, n, batch):
         rows = dataset.data[lo : lo + batch]
         td = to_policy_batch(rows, cfg.scene_bounds, cfg.voxel_size, dataset.instructions_for(rows.get("episode")))
@@ -49,10 +55,15 @@ def action_match(module, dataset, batch: int = 8) -> dict:
         for h in HEADS:
             hits[h] += int(ok[h].sum())
         err += float((pred["position"] - target["position"].float()).norm(dim=-1).sum())
+        tool = rows.get(("obs", "low_dim"))[:, TCP_SLICE[0]:TCP_SLICE[1]].float()
+        far = (target["position"].float() - tool).norm(dim=-1) > 2 * voxel
+        away += int(far.sum())
+        stays += int((far & ((pred["position"] - tool).norm(dim=-1) < voxel)).sum())
     module.train(was_training)
     out = {h: hits[h] / max(n, 1) for h in HEADS}
     out["position_error_m"] = err / max(n, 1)
     out["samples"] = n
+    out["stays"] = stays / away if away else 0.0
     return out
 
 

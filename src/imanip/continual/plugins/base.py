@@ -16,7 +16,8 @@ calls, on every plugin of the method, in this order::
 
 and for the run checkpoint ``save(run_dir, completed) -> state`` (plain data, stored in
 ``run.pt``; a plugin may write its own folder beside it), ``load(run_dir, state)`` on
-resume and ``committed(run_dir)`` once ``run.pt`` names the new state.
+resume and ``committed(run_dir, state)`` once ``run.pt`` holds that state (the time to
+delete what the previous one named).
 
 A plugin is a dataclass: its fields are the options a user sets (``Method.configure``),
 checked in ``__post_init__``; its state lives in attributes it creates in
@@ -100,7 +101,7 @@ class Plugin:
     def load(self, run_dir: Path, state: Optional[dict]) -> None:
         pass
 
-    def committed(self, run_dir: Path) -> None:
+    def committed(self, run_dir: Path, state: Optional[dict]) -> None:
         pass
 
     # -- options --------------------------------------------------------------------------

@@ -18,6 +18,7 @@ import torch
 
 from ... import distributed as dist_utils
 from ...data.batches import MixedBatches, to_policy_batch
+from ...data.columns import in_memory
 from ...data.memory import ReplayMemory
 from ...data.selectors import SELECTORS, SampleStats, make_selector
 from ...files import DataFileError
@@ -48,7 +49,6 @@ class Replay(Plugin):
     def start(self, config) -> None:
         self.memory = ReplayMemory(config.memory_capacity, seed=config.seed)
         self._stats_batch = int(config.stats_batch)
-        self._saved: Optional[str] = None
 
     def batch_source(self, ctx: StageContext, source):
         if len(self.memory):
@@ -73,7 +73,6 @@ class Replay(Plugin):
     def save(self, run_dir: Path, completed: int) -> dict:
         name = f"memory_{completed}"
         self.memory.save(Path(run_dir) / name)
-        self._saved = name
         return dict(memory=name, size=len(self.memory))
 
     def load(self, run_dir: Path, state: Optional[dict]) -> None:
@@ -85,11 +84,10 @@ class Replay(Plugin):
                 raise DataFileError(f"{run_dir}/run.pt: names the replay memory {folder.name}/, which is missing")
             return
         self.memory = ReplayMemory.load(folder)
-        self._saved = folder.name
 
-    def committed(self, run_dir: Path) -> None:
+    def committed(self, run_dir: Path, state: Optional[dict]) -> None:
         for old in Path(run_dir).glob("memory*"):
-            if old.is_dir() and old.name != self._saved:
+            if old.is_dir() and old.name != state["memory"]:
                 shutil.rmtree(old, ignore_errors=True)
 
 
@@ -106,8 +104,7 @@ def sample_stats(module, dataset, batch_size: int = 8, needs: tuple = ("loss", "
     module.eval()
     losses, feats = [], []
     for lo in range(0, len(dataset), batch_size):
-        rows = dataset.data[lo : lo + batch_size]
-        rows = rows.exclude("index") if "index" in rows.keys() else rows
+        rows = in_memory(dataset.data[lo : lo + batch_size])
         batch = to_policy_batch(rows, cfg.scene_bounds, cfg.voxel_size, dataset.instructions_for(rows.get("episode")))
         if "features" in needs:
             feats.append(module(batch.clone()).get("features").float())

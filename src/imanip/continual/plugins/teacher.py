@@ -5,11 +5,11 @@ from __future__ import annotations
 import copy
 
 from .base import Plugin, StageContext
+from ...models.policy import VoxelPolicyModule
 
 
 def make_teacher(module):
     """A frozen, eval-mode copy of ``module``'s policy, writing its logits under ``teacher_q``."""
-    from ...models.policy import VoxelPolicyModule
 
     policy = copy.deepcopy(module.policy)
     for p in policy.parameters():
