@@ -3,6 +3,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 import imanip.experiment as experiment
 from imanip.evaluation.offline import offline_evaluator
 from synthetic_data import synthetic_dataset
@@ -10,6 +12,7 @@ from synthetic_data import synthetic_dataset
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_readme_python_example_runs(tmp_path, monkeypatch):
     text = (ROOT / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)

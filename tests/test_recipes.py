@@ -31,6 +31,7 @@ def test_set_coerces_types_and_refuses_unknown_keys():
         resolve_config(recipe, ["budget=huge"])
 
 
+@pytest.mark.slow
 def test_run_refuses_bad_input_naming_it(tmp_path):
     def run(*args):
         return subprocess.run([sys.executable, "-m", "imanip.cli", "run", *args], capture_output=True, text=True)

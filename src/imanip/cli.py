@@ -1,4 +1,7 @@
-"""The ``imanip`` command line."""
+"""The ``imanip`` command line.
+
+Each subcommand imports what it needs when it runs, so that ``imanip --help`` and argument
+errors answer at once instead of after torch, TorchRL and the simulator have loaded."""
 
 from __future__ import annotations
 

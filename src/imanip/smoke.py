@@ -12,10 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .envs.geometry import axis_angle_quat, quat_multiply, quat_yaw
+from .envs.maniskill_env import ManiSkillEnv
+
 
 def pick_cube_keyframes(env) -> list[np.ndarray]:
     """Keyframe actions a scripted expert would give on PickCube-v1."""
-    from .envs.geometry import axis_angle_quat, quat_multiply, quat_yaw
 
     base = env.base
     cube = base.cube.pose
@@ -40,8 +42,6 @@ def pick_cube_keyframes(env) -> list[np.ndarray]:
 def run_smoke(out: str | None = None, seed: int = 0, task: str = "PickCube-v1") -> dict:
     import torch
     from tensordict import TensorDict
-
-    from .envs.maniskill_env import ManiSkillEnv
 
     if task != "PickCube-v1":
         raise ValueError(f"smoke: only PickCube-v1 has a scripted rollout here, got {task!r}")

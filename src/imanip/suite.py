@@ -13,6 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
+from .files import read_json
+from .registry import skills
+
 
 @dataclass(frozen=True)
 class Suite:
@@ -37,8 +40,6 @@ class Suite:
     def validate(self, known: Optional[set[str]] = None) -> "Suite":
         """Check every skill exists (in ``known``, or in the installed skill suite)."""
         if known is None:
-            from .registry import skills
-
             known = set(skills().classes)
         unknown = [s for s in self.skills if s not in known]
         if unknown:
@@ -52,8 +53,6 @@ class Suite:
 
     @classmethod
     def from_json(cls, path: str | Path) -> "Suite":
-        from .files import read_json
-
         data = read_json(path, "suite", required=("name", "skills"))
         return cls(data["name"], tuple(data["skills"]), data.get("base"), data.get("description", ""))
 

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .data.recording import keyframes_of, run_expert_dense
+from .envs.maniskill_env import ManiSkillEnv
+from .registry import skills
+
 
 def measure_keyframes(skill: str, seeds: int) -> float:
     """Mean discovered keyframes over ``seeds`` expert demos (no rendering)."""
-    from .data.recording import keyframes_of, run_expert_dense
-    from .envs.maniskill_env import ManiSkillEnv
-    from .registry import skills
 
     env = ManiSkillEnv(skills().env_id(skill), obs_mode="state", action_mode="keyframe")
     counts = []
@@ -24,8 +25,7 @@ def measure_keyframes(skill: str, seeds: int) -> float:
 
 
 def describe_skills(measure_seeds: int = 3) -> list[dict]:
-    from .envs.skill import horizon_class
-    from .registry import skills
+    from .envs.skill import horizon_class  # the skill base class imports the simulator
 
     suite = skills()
     rows = []

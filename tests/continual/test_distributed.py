@@ -8,6 +8,9 @@ from pathlib import Path
 import pytest
 import torch
 
+# Each test launches torchrun with two processes and trains in each.
+pytestmark = pytest.mark.slow
+
 WORKER = Path(__file__).with_name("dist_worker.py")
 
 

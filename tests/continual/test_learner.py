@@ -38,7 +38,7 @@ def test_scenarios_and_impossible_specs():
         Scenario.parse("5-5", ["a"])
 
 
-@pytest.mark.parametrize("method", ["imanip", "tib", "finetune", "ewc", "lwf", "joint", "er"])
+@pytest.mark.parametrize("method", ["imanip", "finetune"] + [pytest.param(m, marks=pytest.mark.slow) for m in ("tib", "ewc", "lwf", "joint", "er")])
 def test_two_stage_run_end_to_end(datasets, tmp_path, method):
     scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
     learner = ContinualLearner(scenario, preset(method), datasets, offline_evaluator(datasets), tmp_path, _config(3),
@@ -57,6 +57,7 @@ def test_two_stage_run_end_to_end(datasets, tmp_path, method):
         assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
 
 
+@pytest.mark.slow
 def test_killed_mid_stage_and_resumed_gives_the_same_results(datasets, tmp_path):
     full = _learner(datasets, tmp_path / "full").run()
     partial = _learner(datasets, tmp_path / "part")
@@ -67,6 +68,7 @@ def test_killed_mid_stage_and_resumed_gives_the_same_results(datasets, tmp_path)
     assert full["metrics"] == resumed["metrics"]
 
 
+@pytest.mark.slow
 def test_existing_run_is_not_overwritten(datasets, tmp_path):
     _learner(datasets, tmp_path, steps=2).run()
     with pytest.raises(ValueError, match="already holds a run"):
@@ -141,6 +143,7 @@ def _run_state(out):
     return doc, load_tensors(out / "run.pt")["policy"]["state_dict"]
 
 
+@pytest.mark.slow
 def test_sigkill_at_a_random_moment_in_each_stage_then_resume_is_exact(tmp_path):
     """A real process, killed with SIGKILL at a random moment of each stage (training,
     selection, evaluation or saving), resumed: the same results and bit-identical weights."""
@@ -183,6 +186,7 @@ class _RecordingLogger:
         self.hparams = cfg
 
 
+@pytest.mark.slow
 def test_every_continual_metric_reaches_the_logger_even_at_a_tiny_budget(datasets, tmp_path):
     logger = _RecordingLogger()
     scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
@@ -199,7 +203,8 @@ def test_every_continual_metric_reaches_the_logger_even_at_a_tiny_budget(dataset
     assert logger.hparams["method.selector"] == "temporal" and logger.hparams["scenario"] == "B1-1N1"
 
 
-@pytest.mark.parametrize("method, term", [("ewc", "loss_ewc"), ("lwf", "loss_lwf"), ("tib", "loss_distill")])
+@pytest.mark.parametrize("method, term", [("lwf", "loss_lwf"), pytest.param("ewc", "loss_ewc", marks=pytest.mark.slow),
+                                          pytest.param("tib", "loss_distill", marks=pytest.mark.slow)])
 def test_a_methods_regulariser_is_trained_from_the_first_incremental_stage(datasets, tmp_path, method, term):
     logger = _RecordingLogger()
     scenario = Scenario.parse("B1-1N1", ["s0", "s1"])

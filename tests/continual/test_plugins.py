@@ -74,6 +74,7 @@ def _learner(datasets, out, method, logger=None):
                             offline_evaluator(datasets), out, cfg, logger=logger, log=lambda *_: None)
 
 
+@pytest.mark.slow
 def test_a_method_defined_outside_the_library_runs_end_to_end_and_resumes(datasets, tmp_path):
     method = Method("anchored_er", (Replay("random", per_keyframe=1), AnchorToStageStart(0.5)))
     logger = _Logger()

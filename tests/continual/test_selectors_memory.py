@@ -130,6 +130,8 @@ def test_mixed_batches_keep_their_shares_and_each_sources_sampler():
     mixed.load_state_dict(state)
     assert torch.equal(mixed.sample(8)["x"], first)
     assert MixedBatches([new, ReplayMemory(capacity=5)], [0.5, 0.5]).counts(4) == [4, 0], "an empty memory gives nothing"
+    with pytest.raises(RuntimeError, match="no source with a positive share holds rows"):
+        MixedBatches([ReplayMemory(capacity=5), old], [1.0, 0.0]).sample(4)
 
 
 def _disk_bytes(path):

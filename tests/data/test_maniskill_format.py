@@ -75,6 +75,7 @@ def test_nothing_is_overwritten_and_damaged_files_are_named(tmp_path):
         read_trajectories(bad)
 
 
+@pytest.mark.slow
 @pytest.mark.sim
 def test_one_demo_round_trips_and_manisKills_replay_accepts_it(simulator, tmp_path, capsys):
     from mani_skill.trajectory import replay_trajectory

@@ -122,6 +122,7 @@ def test_heuristic_keyframes_label_the_measured_pose(simulator):
         keyframe_targets(traj, "velocity")
 
 
+@pytest.mark.slow
 def test_worker_processes_record_the_same_demos(recorded):
     from imanip.data.recording import record_skill
 

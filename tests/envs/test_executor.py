@@ -30,6 +30,7 @@ def _random_pose(rng):
     return p, q
 
 
+@pytest.mark.slow
 def test_reaches_random_reachable_poses(executor):
     rng = np.random.default_rng(0)
     results = []

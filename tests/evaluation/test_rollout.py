@@ -7,6 +7,7 @@ from imanip.training.single import make_policy
 pytestmark = pytest.mark.sim
 
 
+@pytest.mark.slow
 def test_episodes_are_reproducible_and_workers_do_not_change_results(simulator):
     module = make_policy("cpu", seed=0)
     # Workers compute with one thread each; bf16 sums depend on how a reduction is split over

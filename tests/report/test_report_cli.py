@@ -2,6 +2,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from test_metrics import STAGES
 
 
@@ -17,6 +19,7 @@ def _write(folder, method, seed, stages=STAGES):
     return folder
 
 
+@pytest.mark.slow
 def test_report_recomputes_metrics_of_a_hand_written_run(tmp_path):
     run = _write(tmp_path / "r", "imanip", 0)
     out = _cli("report", str(run), "--json")
@@ -28,6 +31,7 @@ def test_report_recomputes_metrics_of_a_hand_written_run(tmp_path):
     assert (run / "report.md").is_file() and (run / "plots" / "success_matrix.png").is_file()
 
 
+@pytest.mark.slow
 def test_report_compares_methods_across_seeds(tmp_path):
     better = [dict(s, success={k: min(1.0, v + 0.1) for k, v in s["success"].items()}) for s in STAGES]
     runs = [_write(tmp_path / "a0", "tib", 0), _write(tmp_path / "a1", "tib", 1, better),
@@ -40,6 +44,7 @@ def test_report_compares_methods_across_seeds(tmp_path):
     assert "| B2-2N1 | tib | 2 |" in table
 
 
+@pytest.mark.slow
 def test_report_names_what_is_wrong(tmp_path):
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "results.json").write_text(json.dumps({"scenario": "B1-1N1", "stages": []}))
@@ -49,6 +54,7 @@ def test_report_names_what_is_wrong(tmp_path):
     assert out.returncode == 1 and "no results.json" in out.stderr
 
 
+@pytest.mark.slow
 def test_report_says_what_it_writes_and_refuses_one_run_twice(tmp_path):
     run = _write(tmp_path / "r", "imanip", 0)
     out = _cli("report", str(run))

@@ -11,6 +11,7 @@ from imanip_envs.toy_blocks import place
 pytestmark = pytest.mark.sim
 
 
+@pytest.mark.slow
 def test_item_goes_into_the_named_drawer(simulator):
     env = ManiSkillEnv("imanip/PutInDrawer-v1", obs_mode="state", action_mode="keyframe")
     base = env.base

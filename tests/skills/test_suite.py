@@ -39,7 +39,8 @@ def test_skill_metadata(skill):
     assert cls.horizon in ("short", "medium", "long")
 
 
-@pytest.mark.parametrize("skill", SKILLS)
+# stack_blocks' expert places three blocks one after another (20 s): slow.
+@pytest.mark.parametrize("skill", [pytest.param(s, marks=pytest.mark.slow) if s == "stack_blocks" else s for s in SKILLS])
 def test_expert_succeeds_and_doing_nothing_fails(simulator, skill):
     env = _env(skill)
     td = run_expert(env, seed=0)

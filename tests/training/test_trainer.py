@@ -1,3 +1,4 @@
+import pytest
 import torch
 from imanip.objectives.action_loss import KeyframeActionLoss
 from imanip.training import KeyframeBatches, StageTrainer, TrainConfig, load_policy, save_policy, steps_to_plateau
@@ -13,6 +14,7 @@ def _trainer(tmp_path, steps=6, name="ckpt.pt", seed=0):
                         checkpoint=tmp_path / name)
 
 
+@pytest.mark.slow
 def test_resume_mid_stage_reaches_the_same_weights(tmp_path):
     full = _trainer(tmp_path, name="full.pt")
     full.fit(resume=False)

@@ -33,6 +33,10 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..files import DataFileError, atomic_write_text, temp_beside
+from ..envs.executor import GRIPPER_OPEN
+from ..registry import skills
+from .recording import _make_env, build_samples, camera_meta, keyframe_targets
+from .trajectory import DenseTrajectory
 
 SOURCE_TYPE = "motionplanning"
 EXTRA = "imanip"
@@ -218,15 +222,10 @@ def trajectories_to_dataset(path: str | os.PathLike, augment_every: int = 10, vo
     import torch
     from tensordict import TensorDict
 
-    from ..envs.executor import GRIPPER_OPEN
-    from .recording import _make_env, build_samples, camera_meta, keyframe_targets
-    from .trajectory import DenseTrajectory
-
     doc, episodes = read_trajectories(path)
     env_id = doc["env_info"].get("env_id")
     if not env_id:
         raise DataFileError(f"{Path(path).with_suffix('.json')}: env_info has no env_id")
-    from ..registry import skills
 
     suite = skills()
     name = skill or next((k for k, v in suite.env_ids.items() if v == env_id), None)

@@ -21,6 +21,10 @@ from tensordict import TensorDict
 from ..observation import low_dim_vector, timestep_feature
 from .keyframes import discover_keyframes, merge_static_keyframes
 from .trajectory import DenseTrajectory
+from ..envs.maniskill_env import ManiSkillEnv
+from ..models.rotation import quaternion_to_bins
+from ..models.voxelizer import point_to_voxel_index
+from ..registry import skills
 
 
 @dataclass
@@ -146,9 +150,6 @@ def sample_frames(keyframes: list[int], augment_every: int) -> list[tuple[int, i
 
 def build_samples(env, traj: DenseTrajectory, keyframes: list[int], targets: list, episode: int, augment_every: int,
                   bounds, voxel_size: int, max_keyframes: int) -> TensorDict:
-    from ..models.rotation import quaternion_to_bins
-    from ..models.voxelizer import point_to_voxel_index
-
     a = traj.arrays()
     base = env.base
     rows = []
@@ -209,6 +210,7 @@ def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_s
     out = dict(seed=seed, ok=True, samples=td, instruction=env.base.instruction, keyframes=keys,
                agreement=_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends))
     if dense:
+        # maniskill_format builds on this module (it imports from it at its top)
         from .maniskill_format import episode_record
 
         out["trajectory"] = episode_record(traj, seed, int(env.base.variation), env.base.control_mode, keys, targets)
@@ -216,8 +218,6 @@ def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_s
 
 
 def _make_env(env_id: str, env_kwargs: Optional[dict]):
-    from ..envs.maniskill_env import ManiSkillEnv
-
     return ManiSkillEnv(env_id, obs_mode="state", action_mode="keyframe", **(env_kwargs or {}))
 
 
@@ -254,7 +254,6 @@ def record_skill(
     succeeds, whatever ``workers`` is: with several workers, processes attempt blocks of
     consecutive seeds side by side and the results are taken in seed order.
     """
-    from ..registry import skills
 
     if episodes <= 0:
         raise ValueError(f"record: --episodes must be positive, got {episodes}")
@@ -320,7 +319,7 @@ def record_skill(
             pool.shutdown()
     stats.seconds = time.perf_counter() - t0
     if trajectories:
-        from .maniskill_format import env_info
+        from .maniskill_format import env_info  # see above: it imports this module
 
         stats.env_info = env_info(env._gym, env_id)
     if stats.succeeded < episodes:

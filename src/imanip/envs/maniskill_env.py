@@ -37,6 +37,8 @@ from .camera import CameraSpec, depth_to_points
 from .executor import GRIPPER_CLOSED, GRIPPER_OPEN, KeyframeExecutor
 from .geometry import to_numpy as _np
 from .scene import SceneBounds
+from ..doctor import ensure_simulator, runtime_dir
+from ..registry import skills
 
 KEYFRAME_ACTION_DIM = 9
 
@@ -110,12 +112,8 @@ class ManiSkillEnv(EnvBase):
                 f"ManiSkillEnv: keyframe actions are executed in pd_joint_pos; got control_mode={control_mode!r}"
             )
         if check_simulator:
-            from ..doctor import ensure_simulator
-
             ensure_simulator()
         else:
-            from ..doctor import runtime_dir
-
             runtime_dir()
         super().__init__(device=device, batch_size=torch.Size([]))
         import gymnasium as gym
@@ -123,8 +121,6 @@ class ManiSkillEnv(EnvBase):
         import mani_skill.envs  # noqa: F401 - registers the stock tasks
 
         if "/" in task:  # a suite task id (ManiSkill's own have none): its package registers it
-            from ..registry import skills
-
             try:
                 skills()
             except ValueError:

@@ -25,6 +25,7 @@ from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils.scene_builder.table import TableSceneBuilder
 
 from .camera import CameraSpec
+from .geometry import quat_multiply
 
 HORIZON_CLASSES = ("short", "medium", "long")
 ROBOT_BASE = (-0.615, 0.0, 0.0)
@@ -194,6 +195,5 @@ def yaw_quat(yaw: float) -> np.ndarray:
 
 def grasp_quat(yaw: float) -> np.ndarray:
     """The tool pointing down, turned by ``yaw`` about the world z axis."""
-    from .geometry import quat_multiply
 
     return quat_multiply(yaw_quat(yaw), GRIPPER_DOWN)

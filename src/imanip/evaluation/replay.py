@@ -12,6 +12,10 @@ from typing import Optional
 import torch
 from tensordict import TensorDict
 
+from ..envs.maniskill_env import ManiSkillEnv
+from ..models.actions import as_env_action
+from ..registry import skills as suite
+
 
 def episode_actions(dataset, episode: int) -> torch.Tensor:
     """The (K, 9) keyframe actions of one episode, in order, as the environment takes them."""
@@ -19,7 +23,6 @@ def episode_actions(dataset, episode: int) -> torch.Tensor:
     rows = (data["episode"] == episode) & data["is_keyframe_obs"]
     if not bool(rows.any()):
         raise KeyError(f"{dataset.skill}: no keyframe samples for episode {episode}")
-    from ..models.actions import as_env_action
 
     sel = data[rows]
     a = sel["action"][torch.argsort(sel["keyframe_idx"])]
@@ -32,8 +35,6 @@ def episode_actions(dataset, episode: int) -> torch.Tensor:
 
 def replay_dataset(dataset, episodes: Optional[int] = None, max_keyframes: int = 25) -> dict:
     """Success of each recorded episode when its keyframes are replayed open loop."""
-    from ..envs.maniskill_env import ManiSkillEnv
-    from ..registry import skills as suite
 
     meta = dataset.meta
     if "is_keyframe_obs" not in dataset.data.keys():

@@ -21,6 +21,13 @@ from typing import Callable, Optional, Sequence
 import torch
 from tensordict import TensorDict
 
+from ..data.batches import to_policy_batch
+from ..envs.maniskill_env import ManiSkillEnv
+from ..models.actions import as_env_action, decode_action
+from ..models.factory import build_policy, policy_state
+from ..registry import skills as suite
+from .video import RolloutRecorder
+
 EVAL_SEED_BASE = 100_000
 #: identical consecutive keyframe predictions that end an episode as "stuck"
 STUCK_REPEATS = 3
@@ -39,8 +46,6 @@ def same_keyframe(a: torch.Tensor, b: torch.Tensor, pos_tol: float = 0.005, rot_
 @torch.no_grad()
 def policy_action(module, obs: TensorDict) -> torch.Tensor:
     """One environment observation (no batch dim) -> a (9,) keyframe action."""
-    from ..models.actions import as_env_action, decode_action
-    from ..data.batches import to_policy_batch
 
     cfg = module.policy.config
     sample = TensorDict(
@@ -61,9 +66,6 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
     """Episodes ``indices`` of one skill: [(index, success, keyframes, failure reason, seconds,
     video path or "")]. With ``video_dir``, episodes with index < ``videos`` (all when None)
     are filmed at the control rate (every ``video_every`` control steps)."""
-    from ..envs.maniskill_env import ManiSkillEnv
-    from ..registry import skills as suite
-    from .video import RolloutRecorder
 
     cls = suite().skill_class(skill)
     env = ManiSkillEnv(suite().env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes,
@@ -113,8 +115,6 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
 def _worker(policy_state, skill, indices, max_keyframes, seed_base, executor_kwargs=None):
     import os
 
-    from ..models.factory import build_policy
-
     # Each worker is one of the machine's cores: no intra-op threads fighting each other.
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -156,7 +156,6 @@ def evaluate_skills(
     may plan differently in another process; ``executor_kwargs=dict(planner="screw")``
     makes every move deterministic.
     """
-    from ..registry import skills as suite
 
     if episodes <= 0:
         raise ValueError(f"evaluate: episodes must be positive, got {episodes}")
@@ -173,8 +172,6 @@ def evaluate_skills(
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        from ..models.factory import policy_state
 
         state = policy_state(module)
         chunks = [(s, list(range(episodes))[w::workers]) for s in skills for w in range(workers)]

@@ -16,6 +16,8 @@ from typing import Optional, Sequence
 import numpy as np
 import torch
 
+from ..files import temp_beside
+
 CAPTION_PX = 30
 SCALE = 2
 #: seconds the outcome frame is held at the end of a video
@@ -47,8 +49,6 @@ def _fit(text: str, width_px: int, char_px: int = 6) -> str:
 def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float) -> Path:
     """(H, W, 3) uint8 frames -> an H.264 mp4 (written to a temporary name, then renamed)."""
     import imageio
-
-    from ..files import temp_beside
 
     path = Path(path)
     with temp_beside(path, suffix=path.suffix) as tmp:

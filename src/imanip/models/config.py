@@ -30,6 +30,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
+from .rotation import num_rotation_bins
+from .voxel_encoder import CONV_NORMS
+from .voxelizer import bounds_tuple
+
 LANGUAGE_ENCODERS = ("token_embedding", "sentence_transformer", "clip")
 #: ``"auto"``: bf16 where the device computes it natively, full precision elsewhere
 AUTOCAST_DTYPES = (None, "auto", "bfloat16", "float16")
@@ -104,8 +108,6 @@ class PolicyConfig:
     channels_last: bool = True
 
     def __post_init__(self):
-        from .voxelizer import bounds_tuple
-
         # Accept any box (a list, a tensor, the environment's SceneBounds); store floats.
         object.__setattr__(self, "scene_bounds", bounds_tuple(self.scene_bounds))
         object.__setattr__(self, "unet_channels", tuple(int(c) for c in self.unet_channels))
@@ -152,8 +154,6 @@ class PolicyConfig:
 
     @property
     def rotation_bins(self) -> int:
-        from .rotation import num_rotation_bins
-
         return num_rotation_bins(self.rotation_resolution)
 
     def validate(self) -> "PolicyConfig":
@@ -169,7 +169,6 @@ class PolicyConfig:
             fail(f"voxel_size ({self.voxel_size}) must be a positive multiple of patch_size ({self.patch_size})")
         if self.language not in LANGUAGE_ENCODERS:
             fail(f"language must be one of {LANGUAGE_ENCODERS}, got {self.language!r}")
-        from .voxel_encoder import CONV_NORMS
 
         if self.conv_norm not in CONV_NORMS:
             fail(f"conv_norm must be {' or '.join(repr(n) for n in CONV_NORMS)}, got {self.conv_norm!r}")

@@ -15,6 +15,8 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from ..models.voxelizer import gather_voxels
+
 
 @dataclass
 class TargetKeys:
@@ -28,7 +30,6 @@ class TargetKeys:
 
 def gt_probabilities(td: TensorDictBase, prefix: str, keys: TargetKeys = TargetKeys()) -> dict[str, torch.Tensor]:
     """Softmax probability of the ground-truth action under each head, per sample."""
-    from ..models.voxelizer import gather_voxels
 
     trans = td.get((prefix, "trans"))
     b = trans.shape[0]
@@ -106,8 +107,6 @@ class DistillationLoss(TeacherLoss):
         )
         present = td.keys(include_nested=True)
         if (t, "offset") in present and (s, "offset") in present:
-            from ..models.voxelizer import gather_voxels
-
             idx = td.get(keys.trans_idx).long()
             old_off = gather_voxels(td.get((t, "offset")).float(), idx)
             new_off = gather_voxels(td.get((s, "offset")).float(), idx)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .intervals import episodes_of, wilson_interval
+
 
 def _matrix(doc):
     skills = doc["skills"]
@@ -31,8 +33,6 @@ def write_plots(doc: dict, folder: str | Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from .intervals import episodes_of, wilson_interval
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -18,11 +18,10 @@ import torch
 from ..files import DataFileError, load_tensors, save_described
 # Policies are made in one place; checkpoints only store and read their plain state.
 from ..models.factory import build_policy, check_weights, policy_state  # noqa: F401 (re-exported)
+from ..doctor import package_version, PACKAGES
 
 
 def _versions() -> dict:
-    from ..doctor import PACKAGES, package_version
-
     return {name: package_version(name) for name in PACKAGES}
 
 

@@ -11,6 +11,10 @@ from ..models import factory
 from ..data.batches import KeyframeBatches
 from .checkpoint import save_policy
 from .trainer import StageTrainer, TrainConfig
+from .. import distributed as dist_utils
+from ..data.dataset import KeyframeDataset
+from ..files import atomic_write_json, claim_output, folder_lock
+from ..objectives.action_loss import KeyframeActionLoss
 
 
 def proprio_sample(datasets) -> torch.Tensor:
@@ -38,10 +42,6 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
                  balance="keyframe", warmup_steps=100, grad_clip=1.0, overwrite=False) -> dict:
     from torchrl.record.loggers.csv import CSVLogger
 
-    from .. import distributed as dist_utils
-    from ..data.dataset import KeyframeDataset
-    from ..objectives.action_loss import KeyframeActionLoss
-
     dist_utils.init_from_env()  # under torchrun: data-parallel, rank 0 writes
     datasets = [KeyframeDataset.load(d) for d in data]
     bounds = datasets[0].meta["bounds"]
@@ -50,8 +50,6 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
             raise ValueError(f"datasets disagree on scene bounds: {d.meta['bounds']} vs {bounds}")
     out = Path(out)
     if dist_utils.is_main():
-        from ..files import claim_output
-
         if resume and not (out / "trainer.pt").is_file():
             raise FileNotFoundError(f"{out}: no trainer.pt to resume")
         claim_output(out, TRAIN_OUTPUTS, overwrite=overwrite, command="imanip train", resumable=resume)
@@ -67,8 +65,6 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
     t = time.perf_counter()
     from contextlib import nullcontext
 
-    from ..files import folder_lock
-
     with folder_lock(out) if dist_utils.is_main() else nullcontext():
         result = trainer.fit(resume=resume)
         if dist_utils.is_main():
@@ -82,7 +78,5 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
         total_params=sum(p.numel() for p in module.parameters()),
     )
     if dist_utils.is_main():
-        from ..files import atomic_write_json
-
         atomic_write_json(out / "train.json", summary)
     return summary

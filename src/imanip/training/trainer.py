@@ -30,6 +30,7 @@ from ..observation import TCP_SLICE
 from ..data.batches import to_policy_batch
 from ..files import DataFileError, load_tensors, save_described
 from .checkpoint import policy_state
+from ..objectives.augmentation import SE3Augmentation
 
 
 @dataclass
@@ -174,8 +175,6 @@ class StageTrainer:
             self.ddp = DistributedDataParallel(module.policy, find_unused_parameters=config.find_unused_parameters)
         self.augmentation = None
         if config.augment:
-            from ..objectives.augmentation import SE3Augmentation
-
             self.augmentation = SE3Augmentation(
                 self.bounds, self.voxel_size, translation_fraction=config.translation_fraction,
                 max_yaw_deg=config.max_yaw_deg, generator=self.aug_generator,
