@@ -5,14 +5,15 @@ experts in the simulator, the voxel policy trained on them, each stage evaluated
 closed loop. ``budget=cpu`` (20 demos, 2500 base steps, 800 steps for the new skill) took
 18 min 37 s here on two CPU cores with the two base skills' demos already recorded (a
 fresh machine records them in about a minute more) and ended with open_drawer 20 %,
-turn_tap 20 % after the base stage (docs/results.md); ``budget=smoke`` takes a few
+turn_tap 20 % after the base stage (docs/results.md), before its ``cpu`` budget drew batches
+with ``KEYFRAME_SAMPLING`` (not re-measured since); ``budget=smoke`` takes a few
 minutes (CI); ``budget=paper`` uses the paper's settings.
 
     imanip run recipes/quickstart.py [--set budget=smoke] [--set methods=imanip,finetune]
 """
 
 from imanip.experiment import EXPERIMENT_KEYS, run_experiment
-from imanip.experiment_config import SMOKE_BUDGET
+from imanip.experiment_config import KEYFRAME_SAMPLING, SMOKE_BUDGET
 
 CONFIG = dict(
     EXPERIMENT_KEYS,
@@ -23,8 +24,9 @@ CONFIG = dict(
 
 BUDGETS = {
     "smoke": SMOKE_BUDGET,
-    "cpu": dict(demos=20, base_steps=2500, steps=800, batch_size=4, warmup_steps=200, episodes=10),
-    "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper"),
+    "cpu": dict(demos=20, base_steps=2500, steps=800, batch_size=4, warmup_steps=200, episodes=10, **KEYFRAME_SAMPLING),
+    "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper",
+                  **KEYFRAME_SAMPLING),
 }
 
 

@@ -140,7 +140,7 @@ def _cmd_import(args) -> int:
     from tqdm import tqdm
 
     from .data.dataset import KeyframeDataset
-    from .data.maniskill_format import trajectories_to_dataset
+    from .data.trajectory_import import trajectories_to_dataset
 
     KeyframeDataset.check_target(args.out, overwrite=args.overwrite)
     bar = tqdm(desc=f"import {Path(args.trajectory).name}", unit="demo", file=sys.stderr)

@@ -170,10 +170,16 @@ def coerce(key: str, text: str, default):
 #: budget presets of the paper-experiment recipes (a recipe may override them); the
 #: quickstart's smoke budget is the same, its cpu budget smaller (two base skills)
 SMOKE_BUDGET = dict(demos=1, base_steps=10, steps=5, batch_size=2, warmup_steps=2, episodes=1, max_keyframes=4)
+#: how batches are drawn outside the smoke budget: half of each keyframe index's draws on
+#: its keyframe observation, and never a frame that already stands at its target
+#: (docs/results.md, "Frames that stand at their target")
+KEYFRAME_SAMPLING = dict(keyframe_share=0.5, arrival_radius=0.03)
 STUDY_BUDGETS = {
     "smoke": SMOKE_BUDGET,
-    "cpu": dict(demos=20, base_steps=6000, steps=2000, batch_size=4, warmup_steps=200, episodes=25),
-    "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper"),
+    "cpu": dict(demos=20, base_steps=6000, steps=2000, batch_size=4, warmup_steps=200, episodes=25,
+                **KEYFRAME_SAMPLING),
+    "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper",
+                  **KEYFRAME_SAMPLING),
 }
 
 #: every key an experiment understands, with its default (recipes add their own on top)

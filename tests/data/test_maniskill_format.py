@@ -80,7 +80,7 @@ def test_nothing_is_overwritten_and_damaged_files_are_named(tmp_path):
 def test_one_demo_round_trips_and_manisKills_replay_accepts_it(simulator, tmp_path, capsys):
     from mani_skill.trajectory import replay_trajectory
 
-    from imanip.data.maniskill_format import trajectories_to_dataset
+    from imanip.data.trajectory_import import trajectories_to_dataset
     from imanip.data.recording import record_skill
 
     samples, meta, stats = record_skill("turn_tap", 1, seed=0, augment_every=0, trajectories=True)

@@ -18,13 +18,14 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from ..observation import low_dim_vector, timestep_feature
-from .keyframes import discover_keyframes, merge_static_keyframes
-from .trajectory import DenseTrajectory
 from ..envs.maniskill_env import ManiSkillEnv
 from ..models.rotation import quaternion_to_bins
 from ..models.voxelizer import point_to_voxel_index
+from ..observation import low_dim_vector, timestep_feature
 from ..registry import skills
+from .keyframes import discover_keyframes, merge_static_keyframes
+from .maniskill_format import env_info, episode_record
+from .trajectory import DenseTrajectory
 
 
 @dataclass
@@ -210,9 +211,6 @@ def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_s
     out = dict(seed=seed, ok=True, samples=td, instruction=env.base.instruction, keyframes=keys,
                agreement=_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends))
     if dense:
-        # maniskill_format builds on this module (it imports from it at its top)
-        from .maniskill_format import episode_record
-
         out["trajectory"] = episode_record(traj, seed, int(env.base.variation), env.base.control_mode, keys, targets)
     return out
 
@@ -319,8 +317,6 @@ def record_skill(
             pool.shutdown()
     stats.seconds = time.perf_counter() - t0
     if trajectories:
-        from .maniskill_format import env_info  # see above: it imports this module
-
         stats.env_info = env_info(env._gym, env_id)
     if stats.succeeded < episodes:
         env.close()
