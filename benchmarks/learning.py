@@ -118,8 +118,9 @@ def match_over(module, sets) -> dict:
     per = {d.skill: action_match(module, d, batch=16) for d in sets}
     n = sum(r["samples"] for r in per.values())
     out = {h: round(sum(r[h] * r["samples"] for r in per.values()) / max(n, 1), 4) for h in MATCH_HEADS}
-    for key in ("position_error_m", "stays"):
-        out[key] = round(sum(r[key] * r["samples"] for r in per.values()) / max(n, 1), 4)
+    out["position_error_m"] = round(sum(r["position_error_m"] * r["samples"] for r in per.values()) / max(n, 1), 4)
+    away = sum(r["away"] for r in per.values())
+    out["stays"] = round(sum(r["stays"] * r["away"] for r in per.values()) / max(away, 1), 4)
     out["samples"] = n
     out["per_skill_all"] = {s: round(r["all"], 4) for s, r in per.items()}
     return out

@@ -97,7 +97,9 @@ class ExperimentConfig:
             value = getattr(self, key)
             if value is not None and value < low:
                 raise ValueError(f"{key} must be >= {low} (or unset), got {value}")
-        for key in ("distill_weight", "memory_fraction", "keyframe_share", "arrival_radius"):
+        if self.arrival_radius is not None and not self.arrival_radius > 0:
+            raise ValueError(f"arrival_radius must be > 0 metres (or unset), got {self.arrival_radius}")
+        for key in ("distill_weight", "memory_fraction", "keyframe_share"):
             value = getattr(self, key)
             if value is not None and value < 0:
                 raise ValueError(f"{key} must be >= 0 (or unset), got {value}")

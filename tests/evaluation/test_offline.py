@@ -44,6 +44,6 @@ def test_stays_counts_predictions_of_the_pose_the_tool_stands_at():
     # which is where the tool stands too: they do not count (their target is not elsewhere).
     answers = torch.cat([tool[:2], target[2:]])
     out = action_match(_Points(answers, config), ds, batch=3)
-    assert out["stays"] == pytest.approx(2 / 6)
+    assert out["stays"] == pytest.approx(2 / 6) and out["away"] == 6
     assert out["trans"] == pytest.approx(6 / 8)
     assert out["all"] == pytest.approx(6 / 8)

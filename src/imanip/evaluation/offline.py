@@ -25,9 +25,9 @@ def action_match(module, dataset, batch: int = 8) -> dict:
     """Per head, the fraction of the dataset's samples the greedy action gets right:
     ``trans`` (within one voxel), ``rot`` (every axis within one bin), ``grip``,
     ``collision``, ``all`` (all four), plus ``position_error_m`` (mean distance of the
-    decoded position to the keyframe's), ``samples`` and ``stays``: of the samples whose
-    target lies more than two voxels from the tool, the fraction where the policy sends the
-    tool to within one voxel of where it stands (in closed loop: "stuck")."""
+    decoded position to the keyframe's), ``samples`` and ``stays``: of the ``away`` samples
+    (whose target lies more than two voxels from the tool), the fraction where the policy
+    sends the tool to within one voxel of where it stands (in closed loop: "stuck")."""
 
     cfg = module.policy.config
     was_training = module.training
@@ -64,6 +64,7 @@ def action_match(module, dataset, batch: int = 8) -> dict:
     out["position_error_m"] = err / max(n, 1)
     out["samples"] = n
     out["stays"] = stays / away if away else 0.0
+    out["away"] = away
     return out
 
 
