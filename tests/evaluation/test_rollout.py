@@ -57,6 +57,25 @@ def test_same_keyframe_tolerates_noise_but_not_a_turn_or_a_gripper_change():
     assert not same_keyframe(a, far)
 
 
+def test_cycles_of_two_or_three_keyframes_end_as_looping_but_progress_does_not():
+    from imanip.evaluation.rollout import repeating
+
+    def pose(x, grip=1.0):
+        return torch.tensor([x, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0, grip, 0.0])
+
+    a, b, c, d = pose(0.0), pose(0.1), pose(0.2), pose(0.3)
+    assert repeating([a, a]) == ""
+    assert repeating([b, a, a, a]) == "stuck"
+    assert repeating([a, b, a, b]) == ""  # one more A is the proof that the cycle closed
+    assert repeating([a, b, a, b, a]) == "looping"
+    assert repeating([d, a, b, c, a, b, c, a]) == "looping"
+    assert repeating([a, b, c, a, b, c]) == ""
+    # a demo-like sequence: the gripper closes at the same place, then the hand moves on
+    assert repeating([a, pose(0.0, grip=0.0), b, pose(0.1, grip=1.0), a, c, d]) == ""
+    # the same place with the gripper closed in between is not the same keyframe
+    assert repeating([a, pose(0.1, grip=0.0), a, b, a]) == ""
+
+
 def test_a_policy_that_repeats_one_keyframe_is_stopped_as_stuck(simulator, monkeypatch):
     from imanip.evaluation import rollout
 
@@ -74,6 +93,30 @@ def test_a_policy_that_repeats_one_keyframe_is_stopped_as_stuck(simulator, monke
     # millimetres, then two identical moves, and the third identical prediction stops it
     assert rollout.STUCK_REPEATS - 1 <= r["keyframes_mean"] <= rollout.STUCK_REPEATS
     assert r["seconds_per_episode"] > 0
+
+
+@pytest.mark.slow
+def test_a_policy_that_shuttles_between_two_poses_is_stopped_as_looping(simulator, monkeypatch):
+    from imanip.evaluation import rollout
+
+    start = {}
+
+    def shuttle(module, obs):
+        # 4 cm and 8 cm above where the hand began, pointing down, gripper open: at the
+        # lower pose go to the upper one, anywhere else to the lower one
+        tcp = obs["low_dim"][3:6]
+        start.setdefault("tcp", tcp.clone())
+        low, high = start["tcp"] + torch.tensor([0.0, 0.0, 0.04]), start["tcp"] + torch.tensor([0.0, 0.0, 0.08])
+        target = high if float((tcp - low).norm()) < 0.01 else low
+        return torch.cat([target, torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0, 0.0])])
+
+    monkeypatch.setattr(rollout, "policy_action", shuttle)
+    out = evaluate_skills(make_policy("cpu"), ["open_drawer"], episodes=1, max_keyframes=12, workers=1,
+                          executor_kwargs=dict(planner="screw"))
+    r = out["open_drawer"]
+    assert r["failures"] == {"looping": 1}, r
+    # low, high, low, high executed; the fifth prediction (low again) closes the cycle
+    assert r["per_episode_keyframes"] == [4] and r["per_episode_reason"] == ["looping"], r
 
 
 def test_videos_hold_the_dense_motion_between_keyframes(simulator, monkeypatch, tmp_path):

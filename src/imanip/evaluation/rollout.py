@@ -4,11 +4,17 @@ Episodes use fixed seeds from :data:`EVAL_SEED_BASE` on (demonstrations are reco
 from seed 0 up, so evaluation scenes are never training scenes) and cycle through the
 skill's variations, so ``episodes`` covers them evenly. An episode ends on success,
 after ``max_keyframes`` actions, when a predicted keyframe is unreachable, or when the
-policy is stuck: it predicts the same keyframe (position within 5 mm, orientation
-within 2.5 degrees, same gripper and collision flags) :data:`STUCK_REPEATS` times in a
-row. The policy is deterministic, so once the robot sits at a keyframe that the policy
+policy goes round in circles:
+
+* ``"stuck"``: it predicts the same keyframe (position within 5 mm, orientation within
+  2.5 degrees, same gripper and collision flags) :data:`STUCK_REPEATS` times in a row;
+* ``"looping"``: its predictions repeat with a period of 2 or 3 keyframes
+  (:data:`LOOP_PERIODS`), one period and one keyframe over: A B A B A, or A B C A B C A.
+
+The policy is deterministic, so once the robot sits at a keyframe that the policy
 predicts again the scene no longer changes and every further step would be the same
-(one repeat is allowed for the scene to settle).
+(one repeat is allowed for the scene to settle); a cycle through two or three poses that
+leave the scene as it was is the same dead end, only longer.
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ from .video import RolloutRecorder
 EVAL_SEED_BASE = 100_000
 #: identical consecutive keyframe predictions that end an episode as "stuck"
 STUCK_REPEATS = 3
+#: cycle lengths (in keyframes) that end an episode as "looping"
+LOOP_PERIODS = (2, 3)
 
 
 def same_keyframe(a: torch.Tensor, b: torch.Tensor, pos_tol: float = 0.005, rot_tol_deg: float = 2.5) -> bool:
@@ -41,6 +49,20 @@ def same_keyframe(a: torch.Tensor, b: torch.Tensor, pos_tol: float = 0.005, rot_
     dot = float((a[3:7] * b[3:7]).sum().abs().clamp(max=1.0))
     turned = 2.0 * math.degrees(math.acos(dot))
     return close and turned <= rot_tol_deg and bool(torch.equal(a[7:].round(), b[7:].round()))
+
+
+def repeating(history: Sequence[torch.Tensor]) -> str:
+    """``"stuck"``, ``"looping"`` or ``""`` for the predictions so far, the newest last."""
+    n = len(history)
+    if n >= STUCK_REPEATS and all(same_keyframe(history[-1], history[-1 - i]) for i in range(1, STUCK_REPEATS)):
+        return "stuck"
+    for period in LOOP_PERIODS:
+        # period + 1 predictions each equal to the one a period earlier: the whole cycle
+        # came back, and then its first keyframe again
+        if n >= 2 * period + 1 and all(same_keyframe(history[-1 - i], history[-1 - i - period])
+                                       for i in range(period + 1)):
+            return "looping"
+    return ""
 
 
 @torch.no_grad()
@@ -79,14 +101,13 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
             if video_dir and (videos is None or i < videos):
                 recorder = RolloutRecorder(env, str(td.get("instruction")), max_keyframes, video_every).attach()
                 recorder.snapshot(td["rgb"])
-            n, repeats, previous, stuck = 0, 0, None, False
+            n, history, circling = 0, [], ""
             t0 = time.perf_counter()
             while not td["done"].item():
-                action = policy_action(module, td)
-                repeats = repeats + 1 if same_keyframe(action, previous) else 1
-                previous = action
-                if repeats >= STUCK_REPEATS:
-                    stuck = True
+                history.append(policy_action(module, td))
+                action = history[-1]
+                circling = repeating(history)
+                if circling:
                     break
                 td = env.step(td.set("action", action))["next"]
                 n += 1
@@ -95,10 +116,12 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
             ok = bool(td["success"].item())
             if ok:
                 reason = ""
-            elif stuck:
-                reason = "stuck"
+            elif circling:
+                reason = circling
             else:
-                reason = "unreachable" if not td["reached"].item() else "not solved"
+                # terminated without success: the environment ended it on a keyframe that IK or
+                # the planner could not reach; otherwise it ran out of keyframes
+                reason = "unreachable" if td["terminated"].item() else "not solved"
             seconds = round(time.perf_counter() - t0, 3)
             video = ""
             if recorder is not None:
@@ -196,6 +219,9 @@ def evaluate_skills(
             keyframes_mean=sum(r[2] for r in rows) / len(rows), failures=failures,
             seconds_per_episode=round(sum(r[4] for r in rows) / len(rows), 3),
             per_episode=[bool(r[1]) for r in rows],
+            # how far each episode got, beside its outcome: where a horizon or a stop rule bites
+            per_episode_keyframes=[int(r[2]) for r in rows],
+            per_episode_reason=[r[3] for r in rows],
             videos=[r[5] for r in rows if r[5]],
         )
     results["_seconds"] = round(time.perf_counter() - t0, 2)
