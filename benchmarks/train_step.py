@@ -27,6 +27,7 @@ from tensordict import TensorDict
 
 from imanip.models import PolicyConfig, TokenEmbeddingLanguageEncoder, VoxelPolicy, VoxelPolicyModule, Voxelizer
 from imanip.models.autocast import autocast_dtype
+from imanip.models.voxel_encoder import GroupNorm3d
 from imanip.objectives import KeyframeActionLoss, SE3Augmentation
 
 POINTS = 128 * 128
@@ -134,6 +135,34 @@ def bench_cpu(seconds: float, **overrides) -> dict:
     return out
 
 
+def bench_groupnorm(seconds: float) -> dict:
+    """The cpu size at batch 4 with GroupNorm on channels-last tensors as it runs here and
+    with every dtype normalised on a contiguous copy, windows interleaved (same load)."""
+    torch.manual_seed(0)
+    cfg = PolicyConfig.cpu()
+    policy = VoxelPolicy(cfg).train()
+    step, _ = make_trainer(policy)
+    td = synthetic_batch(cfg, 4)
+    default = GroupNorm3d.round_trip_dtypes
+    arms = {"as_configured": default, "round_trip_all_dtypes": default + (torch.float32,)}
+    rates: dict = {name: [] for name in arms}
+    try:
+        for name, dtypes in arms.items():  # warm both paths
+            GroupNorm3d.round_trip_dtypes = dtypes
+            step(td)
+        for _ in range(5):
+            for name, dtypes in arms.items():
+                GroupNorm3d.round_trip_dtypes = dtypes
+                rates[name].append(steps_per_second(step, td, 0, seconds / 5, windows=1)["median"])
+    finally:
+        GroupNorm3d.round_trip_dtypes = default
+    out = {name: {"median": sorted(r)[2], "best": max(r)} for name, r in rates.items()}
+    out["round_trip_dtypes"] = [str(d) for d in default]
+    out["step_ratio_as_configured_vs_round_trip"] = round(
+        out["round_trip_all_dtypes"]["median"] / out["as_configured"]["median"], 3)
+    return out
+
+
 def bench_voxelizer() -> dict:
     out = {}
     for v in (32, 100):
@@ -212,6 +241,7 @@ def main(argv=None) -> None:
     result["cpu_without_learning_changes"] = bench_cpu(args.seconds, **PERACT_HEADS)
     result["learning_changes_step_ratio_b1"] = round(
         result["cpu"]["steps_per_s_b1"]["median"] / result["cpu_without_learning_changes"]["steps_per_s_b1"]["median"], 3)
+    result["groupnorm_channels_last_b4"] = bench_groupnorm(args.seconds)
     result["voxelizer_ms_16k_points"] = bench_voxelizer()
     result["paper"] = bench_paper(args.paper_timeout) if args.paper else {"status": "skipped"}
     result["peak_rss_mb"] = {

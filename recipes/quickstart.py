@@ -2,11 +2,10 @@
 
 Two base skills, then one new skill (B2-1N1) with iManip: demos recorded by the scripted
 experts in the simulator, the voxel policy trained on them, each stage evaluated in
-closed loop. ``budget=cpu`` (20 demos, 2500 base steps, 800 steps for the new skill) took
-18 min 37 s here on two CPU cores with the two base skills' demos already recorded (a
-fresh machine records them in about a minute more) and ended with open_drawer 20 %,
-turn_tap 20 % after the base stage (docs/results.md), before its ``cpu`` budget drew batches
-with ``KEYFRAME_SAMPLING`` (not re-measured since); ``budget=smoke`` takes a few
+closed loop. ``budget=cpu`` (20 demos, 2500 base steps, 800 steps for the new skill,
+``KEYFRAME_SAMPLING``) took 51 min 48 s on two CPU cores without native bf16, demos
+recorded fresh, and ended the base stage with open_drawer 40 %, turn_tap 60 %
+(docs/results.md; about 20 minutes where bf16 is native); ``budget=smoke`` takes a few
 minutes (CI); ``budget=paper`` uses the paper's settings.
 
     imanip run recipes/quickstart.py [--set budget=smoke] [--set methods=imanip,finetune]

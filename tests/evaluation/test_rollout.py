@@ -76,18 +76,28 @@ def test_cycles_of_two_or_three_keyframes_end_as_looping_but_progress_does_not()
     assert repeating([a, pose(0.1, grip=0.0), a, b, a]) == ""
 
 
+DOWN_OPEN = torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0, 0.0])  # pointing down, gripper open, collisions ignored
+
+
+def open_drawer_episode(monkeypatch, policy, max_keyframes: int) -> dict:
+    """One open_drawer episode driven by ``policy(module, obs) -> action`` (screw motions)."""
+    from imanip.evaluation import rollout
+
+    monkeypatch.setattr(rollout, "policy_action", policy)
+    out = evaluate_skills(make_policy("cpu"), ["open_drawer"], episodes=1, max_keyframes=max_keyframes, workers=1,
+                          executor_kwargs=dict(planner="screw"))
+    return out["open_drawer"]
+
+
 def test_a_policy_that_repeats_one_keyframe_is_stopped_as_stuck(simulator, monkeypatch):
     from imanip.evaluation import rollout
 
     def hover(module, obs):
         # the hand's current position, pointing down, gripper open: reachable, changes nothing
         tcp = obs["low_dim"][3:6]
-        return torch.cat([tcp, torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0, 0.0])])
+        return torch.cat([tcp, DOWN_OPEN])
 
-    monkeypatch.setattr(rollout, "policy_action", hover)
-    out = evaluate_skills(make_policy("cpu"), ["open_drawer"], episodes=1, max_keyframes=10, workers=1,
-                          executor_kwargs=dict(planner="screw"))
-    r = out["open_drawer"]
+    r = open_drawer_episode(monkeypatch, hover, max_keyframes=10)
     assert r["failures"] == {"stuck": 1}, r
     # it ends long before max_keyframes: the first move may still shift the hand by a few
     # millimetres, then two identical moves, and the third identical prediction stops it
@@ -97,8 +107,6 @@ def test_a_policy_that_repeats_one_keyframe_is_stopped_as_stuck(simulator, monke
 
 @pytest.mark.slow
 def test_a_policy_that_shuttles_between_two_poses_is_stopped_as_looping(simulator, monkeypatch):
-    from imanip.evaluation import rollout
-
     start = {}
 
     def shuttle(module, obs):
@@ -108,12 +116,9 @@ def test_a_policy_that_shuttles_between_two_poses_is_stopped_as_looping(simulato
         start.setdefault("tcp", tcp.clone())
         low, high = start["tcp"] + torch.tensor([0.0, 0.0, 0.04]), start["tcp"] + torch.tensor([0.0, 0.0, 0.08])
         target = high if float((tcp - low).norm()) < 0.01 else low
-        return torch.cat([target, torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0, 0.0])])
+        return torch.cat([target, DOWN_OPEN])
 
-    monkeypatch.setattr(rollout, "policy_action", shuttle)
-    out = evaluate_skills(make_policy("cpu"), ["open_drawer"], episodes=1, max_keyframes=12, workers=1,
-                          executor_kwargs=dict(planner="screw"))
-    r = out["open_drawer"]
+    r = open_drawer_episode(monkeypatch, shuttle, max_keyframes=12)
     assert r["failures"] == {"looping": 1}, r
     # low, high, low, high executed; the fifth prediction (low again) closes the cycle
     assert r["per_episode_keyframes"] == [4] and r["per_episode_reason"] == ["looping"], r

@@ -24,11 +24,14 @@ class GroupNorm3d(nn.GroupNorm):
     """``nn.GroupNorm`` (same parameters and state dict) that runs a channels-last 3D input
     in bf16/fp16 on a contiguous copy and hands back channels-last: PyTorch's CPU kernel for
     channels-last bf16 input was 2.5-3x slower than the round trip (benchmarks/train_step.py).
-    In float32 the channels-last kernel is the faster one: the round trip's copies made a
-    training step 1.2x slower (docs/results.md, "Step speed")."""
+    In float32 the copies buy nothing: one A/B on real batches timed the step 0.84x without
+    them, ``benchmarks/train_step.py`` 1.0x (docs/results.md)."""
+
+    #: input dtypes normalised on a contiguous copy (benchmarks/train_step.py times both ways)
+    round_trip_dtypes = (torch.bfloat16, torch.float16)
 
     def forward(self, x: Tensor) -> Tensor:
-        if (x.dim() == 5 and x.dtype in (torch.bfloat16, torch.float16) and not x.is_contiguous()
+        if (x.dim() == 5 and x.dtype in self.round_trip_dtypes and not x.is_contiguous()
                 and x.is_contiguous(memory_format=torch.channels_last_3d)):
             return super().forward(x.contiguous()).contiguous(memory_format=torch.channels_last_3d)
         return super().forward(x)
