@@ -156,7 +156,7 @@ def bench_groupnorm(seconds: float) -> dict:
                 rates[name].append(steps_per_second(step, td, 0, seconds / 5, windows=1)["median"])
     finally:
         GroupNorm3d.round_trip_dtypes = default
-    out = {name: {"median": sorted(r)[2], "best": max(r)} for name, r in rates.items()}
+    out = {name: {"median": sorted(r)[len(r) // 2], "best": max(r)} for name, r in rates.items()}
     out["round_trip_dtypes"] = [str(d) for d in default]
     out["step_ratio_as_configured_vs_round_trip"] = round(
         out["round_trip_all_dtypes"]["median"] / out["as_configured"]["median"], 3)

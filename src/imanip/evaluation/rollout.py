@@ -104,8 +104,8 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
             n, history, circling = 0, [], ""
             t0 = time.perf_counter()
             while not td["done"].item():
-                history.append(policy_action(module, td))
-                action = history[-1]
+                action = policy_action(module, td)
+                history.append(action)
                 circling = repeating(history)
                 if circling:
                     break
