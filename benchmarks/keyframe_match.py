@@ -13,6 +13,7 @@ import json
 import torch
 
 from imanip.data.dataset import KeyframeDataset
+from imanip.evaluation.grounding import instruction_sensitivity
 from imanip.evaluation.offline import action_match
 from imanip.training.checkpoint import load_policy
 
@@ -44,7 +45,9 @@ def main(argv=None) -> int:
     for split, suffix, episodes in (("train", args.train, args.train_episodes), ("heldout", args.heldout, 0)):
         for skill in [s for s in args.skills.split(",") if s]:
             ds = keyframe_frames(KeyframeDataset.load(f"{args.data_dir}/{skill}_{suffix}"), episodes)
-            out[f"{split}/{skill}"] = {k: round(v, 3) for k, v in action_match(module, ds, batch=16).items()}
+            row = {k: round(v, 3) for k, v in action_match(module, ds, batch=16).items()}
+            row["instruction"] = instruction_sensitivity(module, ds)
+            out[f"{split}/{skill}"] = row
             print(json.dumps({f"{split}/{skill}": out[f"{split}/{skill}"]}), flush=True)
     if args.out:
         with open(args.out, "w") as f:

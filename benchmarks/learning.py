@@ -17,6 +17,11 @@ and prints, one JSON object per line:
   ``heldout_keyframes`` repeat it on the keyframe observations alone, the states a
   closed-loop rollout stands in, with ``stays``: how often the policy sends the tool to
   where it already stands although its target is elsewhere (what ends rollouts "stuck");
+  ``instruction`` tells on those keyframe observations whether the policy reads its
+  instruction (:mod:`imanip.evaluation.grounding`): ``moved``, the fraction whose
+  predicted voxel moves by more than two voxels when the instruction names another
+  variation of the skill, and ``first_keyframe``, the translation match on the first
+  keyframe, where only the instruction says which object comes first;
 * last, the summary: ``{"train": {...}, "heldout": {...}, "closed_loop": {skill: rate},
   "curve": [...], "evals": [...], ...}``; ``closed_loop`` with ``--episodes N`` (N
   closed-loop episodes per skill on the evaluation seeds, disjoint from both).
@@ -82,7 +87,8 @@ def load_sets(args):
         skills = [s.strip() for s in args.skills.split(",") if s.strip()]
         if not skills:
             raise SystemExit("learning.py: give --skills or --data")
-        recorded = prepare_datasets(skills, args.record_demos, args.data_dir, seed=0)
+        recorded = prepare_datasets(skills, args.record_demos, args.data_dir, seed=0,
+                                    variations_per_scene=args.variations_per_scene)
         train = [recorded[s] for s in skills]
     if args.demos:
         train = [d.first_episodes(args.demos) for d in train]
@@ -126,6 +132,20 @@ def match_over(module, sets) -> dict:
     return out
 
 
+def instruction_over(module, sets) -> dict:
+    from imanip.evaluation.grounding import instruction_sensitivity
+
+    per = {d.skill: instruction_sensitivity(module, d) for d in sets}
+
+    def mean(key, weight):
+        rows = [r for r in per.values() if r[key] is not None]
+        total = sum(r[weight] for r in rows)
+        return round(sum(r[key] * r[weight] for r in rows) / total, 4) if total else None
+
+    return dict(moved=mean("moved", "samples"), first_keyframe=mean("first_keyframe", "first_keyframes"),
+                per_skill=per)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--skills", default="", help="comma-separated skills (recorded into --data-dir once)")
@@ -133,6 +153,8 @@ def main(argv=None) -> int:
     p.add_argument("--data-dir", default="runs/data")
     p.add_argument("--record-demos", type=int, default=20, help="demos recorded per skill (the cache's size)")
     p.add_argument("--demos", type=int, default=0, help="train on the first N demos of each skill (0: all)")
+    p.add_argument("--variations-per-scene", type=int, default=1,
+                   help="record each training scene in this many variations (same layout, other instruction)")
     p.add_argument("--heldout-demos", type=int, default=0)
     p.add_argument("--heldout-seed", type=int, default=5000)
     p.add_argument("--steps", type=int, default=1000)
@@ -230,6 +252,10 @@ def main(argv=None) -> int:
             row["heldout"] = match_over(module, eval_held)
         if key_held:
             row["heldout_keyframes"] = match_over(module, key_held)
+        if key_train:
+            row["instruction"] = dict(train=instruction_over(module, key_train))
+            if key_held:
+                row["instruction"]["heldout"] = instruction_over(module, key_held)
         evals.append(row)
         print(json.dumps({"eval": row}), flush=True)
 

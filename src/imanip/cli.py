@@ -108,6 +108,7 @@ def _cmd_record(args) -> int:
         samples, meta, stats = record_skill(
             args.skill, args.episodes, seed=args.seed, augment_every=args.augment_every, progress=progress,
             keyframes=args.keyframes, workers=args.workers, trajectories=bool(args.trajectory),
+            variations_per_scene=args.variations_per_scene,
         )
     except SimulatorUnavailable as exc:
         return _fail("record", exc)
@@ -342,6 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keyframes", choices=["waypoints", "heuristic"], default="waypoints",
                    help="keyframe labels: the expert's commanded waypoints, or PerAct's discovery on the dense trajectory")
     p.add_argument("--workers", type=_count(1), default=1, help="processes attempting seeds side by side (same demos)")
+    p.add_argument("--variations-per-scene", type=_count(1), default=1,
+                   help="record each scene in this many variations (the seed's own and the next ones)")
     p.add_argument("--trajectory", default=None, metavar="FILE.h5",
                    help="also write the demos in ManiSkill's trajectory format (FILE.h5 + FILE.json)")
     p.set_defaults(func=_cmd_record)

@@ -142,3 +142,21 @@ def test_replay_command(recorded, capsys):
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert rows[0]["skill"] == "open_drawer" and rows[0]["success"] == 1.0
     assert main(["replay", str(path.parent / "missing")]) == 1
+
+
+def test_a_scene_recorded_in_several_variations_keeps_its_layout(recorded):
+    from imanip.data.recording import record_skill
+
+    _, samples, meta, _ = recorded
+    paired, paired_meta, stats = record_skill("open_drawer", 2, seed=0, augment_every=0, variations_per_scene=2)
+    # seed 0 in the variation it draws (the unpaired recording's first demo), then the next one
+    assert paired_meta["seeds"] == [0, 0] and stats.attempted == 2
+    assert paired_meta["variations"] == [meta["variations"][0], (meta["variations"][0] + 1) % 3]
+    assert paired_meta["instructions"][0] == meta["instructions"][0]
+    assert paired_meta["instructions"][1] != paired_meta["instructions"][0]
+    first = [paired[paired["episode"] == e][0] for e in (0, 1)]
+    # the same cabinet in the same place: the reset images agree, the targets do not
+    assert (first[0]["obs", "depth"] - first[1]["obs", "depth"]).abs().max() < 1e-4
+    assert not torch.equal(first[0]["action", "trans_idx"], first[1]["action", "trans_idx"])
+    with pytest.raises(ValueError, match="variations_per_scene"):
+        record_skill("open_drawer", 1, variations_per_scene=0)

@@ -200,18 +200,34 @@ def build_samples(env, traj: DenseTrajectory, keyframes: list[int], targets: lis
     return torch.stack(rows)
 
 
-def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_size: int, dense: bool = False) -> dict:
-    """One expert episode on ``seed``; its samples (episode index 0, renumbered later) if it
-    succeeded, and with ``dense`` its trajectory in ManiSkill's terms."""
-    ok, traj, reason = run_expert_dense(env, seed, dense=dense)
+def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_size: int, dense: bool = False,
+             variation: Optional[int] = None) -> dict:
+    """One expert episode on ``seed`` (in ``variation``, else the one the seed draws); its
+    samples (episode index 0, renumbered later) if it succeeded, and with ``dense`` its
+    trajectory in ManiSkill's terms."""
+    ok, traj, reason = run_expert_dense(env, seed, variation, dense=dense)
+    drawn = int(env.base.variation)
     if not ok:
-        return dict(seed=seed, ok=False, reason=reason)
+        return dict(seed=seed, variation=drawn, ok=False, reason=reason)
     keys, targets = keyframe_targets(traj, keyframes, env.executor.n_arm)
     td = build_samples(env, traj, keys, targets, 0, augment_every, bounds, voxel_size, env.max_keyframes)
-    out = dict(seed=seed, ok=True, samples=td, instruction=env.base.instruction, keyframes=keys,
+    out = dict(seed=seed, variation=drawn, ok=True, samples=td, instruction=env.base.instruction, keyframes=keys,
                agreement=_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends))
     if dense:
         out["trajectory"] = episode_record(traj, seed, int(env.base.variation), env.base.control_mode, keys, targets)
+    return out
+
+
+def _attempt_scene(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_size: int, dense: bool = False,
+                   per_scene: int = 1) -> list[dict]:
+    """The scene of ``seed`` in the variation it draws and, with ``per_scene`` > 1, in the
+    next ``per_scene - 1`` variations too (the layout is the seed's in every one)."""
+    first = _attempt(env, seed, keyframes, augment_every, bounds, voxel_size, dense)
+    count = type(env.base).num_variations()
+    out = [first]
+    for j in range(1, min(per_scene, count)):
+        out.append(_attempt(env, seed, keyframes, augment_every, bounds, voxel_size, dense,
+                            variation=(first["variation"] + j) % count))
     return out
 
 
@@ -219,12 +235,15 @@ def _make_env(env_id: str, env_kwargs: Optional[dict]):
     return ManiSkillEnv(env_id, obs_mode="state", action_mode="keyframe", **(env_kwargs or {}))
 
 
-def _record_block(env_id, seeds, keyframes, augment_every, voxel_size, env_kwargs, dense=False) -> list[dict]:
+def _record_block(env_id, seeds, keyframes, augment_every, voxel_size, env_kwargs, dense=False,
+                  per_scene=1) -> list[dict]:
     """A worker process: attempts on consecutive seeds with its own environment."""
     torch.set_num_threads(1)
     env = _make_env(env_id, env_kwargs)
     try:
-        return [_attempt(env, s, keyframes, augment_every, env.bounds.as_tuple(), voxel_size, dense) for s in seeds]
+        return [r for s in seeds
+                for r in _attempt_scene(env, s, keyframes, augment_every, env.bounds.as_tuple(), voxel_size, dense,
+                                        per_scene)]
     finally:
         env.close()
 
@@ -241,8 +260,15 @@ def record_skill(
     keyframes: str = "waypoints",
     workers: int = 1,
     trajectories: bool = False,
+    variations_per_scene: int = 1,
 ):
     """Record ``episodes`` successful demos; returns (samples TensorDict, meta, stats).
+
+    ``variations_per_scene`` > 1 records every scene (seed) in that many variations: the
+    one the seed draws and the next ones. Demos of one layout that differ only in the
+    instruction leave the policy one way to tell them apart, reading it; with one
+    variation per scene it can learn each layout's answer by heart instead
+    (docs/results.md).
 
     With ``trajectories`` the successful demos' dense trajectories (every joint command and
     simulator state, in ManiSkill's terms) are kept in ``stats.trajectories``, for
@@ -259,6 +285,9 @@ def record_skill(
         raise ValueError(f"record: keyframes must be one of {KEYFRAME_SOURCES}, got {keyframes!r}")
     if workers < 1:
         raise ValueError(f"record: workers must be >= 1, got {workers}")
+    if int(variations_per_scene) != variations_per_scene or variations_per_scene < 1:
+        raise ValueError(f"record: variations_per_scene must be a positive integer, got {variations_per_scene!r}")
+    per_scene = int(variations_per_scene)
     suite = skills()
     env_id = suite.env_id(skill)
     skill_name = suite.classes[skill].skill_name if skill in suite.classes else skill
@@ -266,7 +295,7 @@ def record_skill(
     bounds = env.bounds.as_tuple()
     stats = RecordStats(skill=skill_name)
     max_attempts = max_attempts or max(3 * episodes, episodes + 10)
-    chunks, seeds, instructions, episode_keyframes = [], [], [], []
+    chunks, seeds, variations, instructions, episode_keyframes = [], [], [], [], []
     t0 = time.perf_counter()
     pool = None
     if workers > 1:
@@ -278,19 +307,20 @@ def record_skill(
     def attempts(block):
         if pool is None:
             for s in block:  # one at a time, so progress moves with every demo
-                yield _attempt(env, s, keyframes, augment_every, bounds, voxel_size, trajectories)
+                yield from _attempt_scene(env, s, keyframes, augment_every, bounds, voxel_size, trajectories, per_scene)
             return
         parts = [block[w::workers] for w in range(workers)]
         futures = [pool.submit(_record_block, env_id, part, keyframes, augment_every, voxel_size, env_kwargs,
-                               trajectories)
+                               trajectories, per_scene)
                    for part in parts if part]
+        # sorted() is stable: a scene's variations keep their order
         yield from sorted((r for f in futures for r in f.result()), key=lambda r: r["seed"])
 
     s = seed
     try:
         while stats.succeeded < episodes and stats.attempted < max_attempts:
-            need = episodes - stats.succeeded
-            block = list(range(s, s + min(max(need, workers), max_attempts - stats.attempted)))
+            need = -(-(episodes - stats.succeeded) // per_scene)  # scenes still needed, rounded up
+            block = list(range(s, s + max(1, min(max(need, workers), (max_attempts - stats.attempted) // per_scene))))
             for r in attempts(block):
                 if stats.succeeded >= episodes:
                     break  # later seeds of the block are not used, nor counted
@@ -300,6 +330,7 @@ def record_skill(
                     td["episode"] = torch.full_like(td["episode"], stats.succeeded)
                     chunks.append(td)
                     seeds.append(r["seed"])
+                    variations.append(r["variation"])
                     instructions.append(r["instruction"])
                     episode_keyframes.append(r["keyframes"])
                     stats.keyframes.append(len(r["keyframes"]))
@@ -308,7 +339,8 @@ def record_skill(
                         stats.trajectories.append(r["trajectory"])
                     stats.succeeded += 1
                 else:
-                    stats.failures[r["seed"]] = r["reason"]
+                    key = r["seed"] if per_scene == 1 else f"{r['seed']}/{r['variation']}"
+                    stats.failures[key] = r["reason"]
                 if progress is not None:
                     progress(stats.succeeded, stats.attempted)
             s = block[-1] + 1
@@ -330,6 +362,8 @@ def record_skill(
         env_id=env_id,
         episodes=stats.succeeded,
         seeds=seeds,
+        variations=variations,
+        variations_per_scene=per_scene,
         instructions=instructions,
         keyframes=episode_keyframes,
         keyframe_source=keyframes,

@@ -18,6 +18,10 @@ the demonstrated keyframe's voxel while training (teacher forcing) and the argma
 the translation heatmap otherwise, so the rotation is read next to the object it
 depends on (as RVT and Act3D do) instead of from a global pool.
 
+With ``language_dim`` the fused features are scaled and shifted by the pooled
+instruction (:class:`~imanip.models.conditioning.LanguageFiLM`) before any head reads
+them.
+
 Why the proprioception goes straight into the MLP: whether the gripper should open or
 the next rotation comes is mostly a question of where the episode is, and the pooled
 scene summary varies by only a few percent across an episode's keyframes. Reaching
@@ -33,6 +37,7 @@ import torch
 from torch import Tensor, nn
 
 from .patching import tokens_to_grid
+from .conditioning import LanguageFiLM
 from .voxel_encoder import conv3d_block
 from .voxelizer import argmax_voxel, gather_voxels
 
@@ -71,6 +76,7 @@ class ActionDecoder(nn.Module):
         feature_norm: bool = False,
         conv_norm: Optional[str] = None,
         local_features: bool = False,
+        language_dim: int = 0,
     ):
         super().__init__()
         self.voxel_size = voxel_size
@@ -81,6 +87,7 @@ class ActionDecoder(nn.Module):
             nn.LeakyReLU(_SLOPE, inplace=True),
         )
         self.fuse = conv3d_block(up_dim + skip_dim, dim, norm=conv_norm)
+        self.language_film = LanguageFiLM(language_dim, dim) if language_dim else None
         self.proprio_dim = int(proprio_dim)
         self.patch_size = patch_size
         self.local_features = bool(local_features)
@@ -115,17 +122,22 @@ class ActionDecoder(nn.Module):
         return torch.cat([voxel.float(), tokens[rows, patch].float()], dim=-1)
 
     def forward(self, tokens: Tensor, skip: Tensor, proprio: Optional[Tensor] = None,
-                target_index: Optional[Tensor] = None) -> Dict[str, Tensor]:
+                target_index: Optional[Tensor] = None, language: Optional[Tensor] = None) -> Dict[str, Tensor]:
         """tokens (B, (V/p)^3, token_dim), skip (B, skip_dim, V, V, V), proprio (B, proprio_dim),
-        target_index (B, 3): the voxel whose local features the heads read (default: the argmax)."""
+        target_index (B, 3): the voxel whose local features the heads read (default: the argmax),
+        language (B, language_dim): the pooled instruction (with ``language_dim``)."""
+        if self.proprio_dim and (proprio is None or proprio.shape != (tokens.shape[0], self.proprio_dim)):
+            got = None if proprio is None else tuple(proprio.shape)
+            raise ValueError(f"ActionDecoder: proprio must be ({tokens.shape[0]}, {self.proprio_dim}), got {got}")
+        if self.language_film is not None and language is None:
+            raise ValueError("ActionDecoder: built with language_dim, so forward needs the pooled instruction")
         x = self.up(tokens_to_grid(tokens, self.grid_patches))
         x = self.fuse(torch.cat([x, skip.to(x.dtype)], dim=1))
+        if self.language_film is not None:
+            x = self.language_film(x, language)
         trans = self.trans_head(x).squeeze(1)
         summary = [x.amax(dim=(2, 3, 4)).float(), self.spatial_softmax(x), tokens.amax(dim=1).float()]
         if self.proprio_dim:
-            if proprio is None or proprio.shape != (tokens.shape[0], self.proprio_dim):
-                got = None if proprio is None else tuple(proprio.shape)
-                raise ValueError(f"ActionDecoder: proprio must be ({tokens.shape[0]}, {self.proprio_dim}), got {got}")
             summary.append(proprio.float())
         if self.local_features:
             summary.append(self._local(x, tokens, trans, target_index))

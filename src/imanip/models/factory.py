@@ -23,7 +23,7 @@ SIZES = {"cpu": PolicyConfig.cpu, "paper": PolicyConfig.paper}
 #: Config fields added after checkpoints were first written, with the value that rebuilds
 #: the model such a checkpoint holds (its field is absent, so its default must not apply).
 ADDED_CONFIG_FIELDS = {"offset_head": False, "conv_norm": None, "proprio_to_heads": False, "head_norm": False,
-                       "local_features": False}
+                       "local_features": False, "language_film": False}
 
 
 def make_policy(config: str = "cpu", bounds=None, seed: int = 0, proprio: Optional[torch.Tensor] = None,

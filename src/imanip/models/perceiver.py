@@ -31,6 +31,7 @@ import torch
 from torch import Tensor, nn
 
 from .attention import Attention, FeedForward, merge_heads, split_heads
+from .conditioning import LanguageBias, pooled_language
 
 
 def validate_skill_name(name) -> str:
@@ -70,6 +71,8 @@ class ExtendablePerceiverIO(nn.Module):
         input_dropout, attn_dropout, decoder_dropout: attention-weight dropout of the
             input cross-attention, the latent blocks and the latent decoder (PerAct:
             0.1, 0.1, 0.0).
+        language_bias: add the pooled instruction to every voxel token
+            (:class:`~imanip.models.conditioning.LanguageBias`).
     """
 
     TYPE_VOXEL, TYPE_LANGUAGE, TYPE_PROPRIO, TYPE_PROMPT = range(4)
@@ -92,6 +95,7 @@ class ExtendablePerceiverIO(nn.Module):
         input_dropout: float = 0.1,
         attn_dropout: float = 0.1,
         decoder_dropout: float = 0.0,
+        language_bias: bool = False,
     ):
         super().__init__()
         self.num_patches = num_patches
@@ -102,6 +106,8 @@ class ExtendablePerceiverIO(nn.Module):
         self.lang_proj = nn.Linear(lang_dim, token_dim)
         self.lang_pos = nn.Parameter(torch.randn(lang_max_length, token_dim) * 0.02)
         self.type_embed = nn.Parameter(torch.randn(4, token_dim) * 0.02)
+        # the pooled instruction on every voxel token (imanip.models.conditioning)
+        self.language_bias = LanguageBias(lang_dim, token_dim) if language_bias else None
 
         self.latents = nn.Parameter(torch.randn(num_latents, latent_dim))
         self.cross_norm_latents = nn.LayerNorm(latent_dim)
@@ -207,6 +213,8 @@ class ExtendablePerceiverIO(nn.Module):
         # a single proprio token among hundreds is nearly invisible to one softmax, and
         # "where is the gripper, is it open, how far along are we" decides the next keyframe.
         vox = voxel_tokens + self.voxel_pos + self.type_embed[self.TYPE_VOXEL] + proprio_token
+        if self.language_bias is not None:
+            vox = vox + self.language_bias(pooled_language(lang_tokens, lang_pad_mask)).to(vox.dtype)
         lang = self.lang_proj(lang_tokens) + self.lang_pos[:n_lang] + self.type_embed[self.TYPE_LANGUAGE]
         prop = proprio_token + self.type_embed[self.TYPE_PROPRIO]
         context = self.cross_norm_context(torch.cat([vox, lang, prop], dim=1))

@@ -33,6 +33,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 
 from .autocast import autocast_dtype
+from .conditioning import pooled_language
 from .config import PolicyConfig
 from .decoder import ActionDecoder
 from .language import (
@@ -115,6 +116,7 @@ class VoxelPolicy(nn.Module):
             input_dropout=cfg.input_dropout,
             attn_dropout=cfg.attn_dropout,
             decoder_dropout=cfg.decoder_dropout,
+            language_bias=cfg.language_film,
         )
         self.decoder = ActionDecoder(
             voxel_size=cfg.voxel_size,
@@ -130,6 +132,7 @@ class VoxelPolicy(nn.Module):
             feature_norm=cfg.head_norm,
             conv_norm=cfg.conv_norm,
             local_features=cfg.local_features,
+            language_dim=self.language_encoder.dim if cfg.language_film else 0,
         )
         if cfg.channels_last:
             for conv_stack in (self.voxel_encoder, self.patchify, self.decoder):
@@ -255,7 +258,8 @@ class VoxelPolicy(nn.Module):
             tokens = self.patchify(feats)
             proprio = self.proprio_encoder(low_dim)
             out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio)
-            out = self.decoder(out_tokens, feats, low_dim, target_index)
+            language = pooled_language(lang, lang_pad) if self.config.language_film else None
+            out = self.decoder(out_tokens, feats, low_dim, target_index, language)
         return {k: out[k].float() for k in OUTPUT_KEYS + ("offset",) if k in out}
 
     def forward(

@@ -1,0 +1,70 @@
+"""The pooled instruction reaches every voxel token and the decoder's features."""
+
+import pytest
+import torch
+from model_helpers import tiny_config
+
+from imanip.models import VoxelPolicy
+from imanip.models.conditioning import LanguageFiLM, pooled_language
+from imanip.models.voxelizer import NUM_VOXEL_CHANNELS
+from imanip.training.checkpoint import build_policy, policy_state
+
+
+def test_pooling_ignores_padding_positions():
+    tokens = torch.randn(2, 5, 4)
+    pad = torch.tensor([[False, False, True, True, True], [False, False, False, False, True]])
+    noisy = tokens.clone()
+    noisy[pad] = 1e6
+    pooled = pooled_language(noisy, pad)
+    assert torch.allclose(pooled[0], tokens[0, :2].mean(0))
+    assert torch.allclose(pooled[1], tokens[1, :4].mean(0))
+    with pytest.raises(ValueError, match="pooled_language"):
+        pooled_language(tokens, pad[:, :3])
+
+
+def test_film_starts_as_the_identity_and_then_depends_on_the_instruction():
+    film = LanguageFiLM(6, 3)
+    x = torch.randn(2, 3, 4, 4, 4).contiguous(memory_format=torch.channels_last_3d)
+    lang = torch.randn(2, 6)
+    assert torch.equal(film(x, lang), x)
+    torch.nn.init.normal_(film.proj.weight)
+    a, b = film(x, lang), film(x, -lang)
+    assert not torch.allclose(a, b)
+    # one scale and one shift per sample and channel: the map is affine in x
+    gamma, beta = film.coefficients(lang)
+    assert torch.allclose(a, x * (1 + gamma[:, :, None, None, None]) + beta[:, :, None, None, None], atol=1e-6)
+    with pytest.raises(ValueError, match="LanguageFiLM: features must be"):
+        film(torch.randn(2, 4, 4, 4, 4), lang)
+
+
+def _outputs(policy, instruction):
+    g = torch.Generator().manual_seed(0)
+    v = policy.config.voxel_size
+    grid = torch.rand(1, NUM_VOXEL_CHANNELS, v, v, v, generator=g)
+    low_dim = torch.rand(1, policy.config.proprio_dim, generator=g)
+    with torch.no_grad():
+        return policy.forward_grid(grid, low_dim, [instruction])
+
+
+def test_the_instruction_moves_the_translation_logits_through_both_routes():
+    policy = VoxelPolicy(tiny_config(input_dropout=0.0, attn_dropout=0.0)).eval()
+    assert policy.config.language_film
+    assert policy.perceiver.language_bias is not None and policy.decoder.language_film is not None
+    # the voxel-token route alone (the FiLM starts as the identity)
+    a, b = _outputs(policy, "turn left tap"), _outputs(policy, "turn right tap")
+    assert (a["trans"] - b["trans"]).abs().max() > 1e-4
+    groups = policy.parameter_groups()
+    named = {n for n, _ in groups["perceiver"]} | {n for n, _ in groups["decoder"]}
+    assert {"perceiver.language_bias.proj.weight", "decoder.language_film.proj.weight"} <= named
+
+
+def test_the_paper_size_and_old_checkpoints_keep_the_cross_attention_route_only():
+    from imanip.models import PolicyConfig
+
+    assert not PolicyConfig.paper().language_film
+    policy = VoxelPolicy(tiny_config(language_film=False))
+    assert policy.perceiver.language_bias is None and policy.decoder.language_film is None
+    state = policy_state(policy)
+    del state["config"]["language_film"]  # written before the field existed
+    rebuilt = build_policy(state)
+    assert not rebuilt.policy.config.language_film
