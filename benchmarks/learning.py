@@ -303,7 +303,8 @@ def main(argv=None) -> int:
         seconds = results.pop("_seconds")
         summary["closed_loop"] = {s: r["success"] for s, r in results.items()}
         summary["closed_loop_detail"] = dict(
-            {s: {k: r[k] for k in ("successes", "episodes", "failures", "keyframes_mean", "seconds_per_episode")}
+            {s: {k: r[k] for k in ("successes", "episodes", "failures", "keyframes_mean", "seconds_per_episode",
+                 "per_episode", "per_episode_reason") if k in r}
              for s, r in results.items()}, seconds=seconds)
     summary.update(
         steps=cfg.steps, train_seconds=round(train_s, 1), steps_per_s=round(cfg.steps / max(train_s, 1e-9), 3),

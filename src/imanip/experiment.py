@@ -201,7 +201,8 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                      resumable=resume)
     dist_utils.barrier()
     with dist_utils.main_first():
-        datasets = prepare_datasets(scenario.skills, cfg.demos, cfg.data_dir)
+        datasets = prepare_datasets(scenario.skills, cfg.demos, cfg.data_dir,
+                                    variations_per_scene=cfg.variations_per_scene)
     main = dist_utils.is_main()
     evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos)
     docs = []

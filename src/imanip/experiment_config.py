@@ -37,6 +37,8 @@ class ExperimentConfig:
     methods: list = field(default_factory=lambda: ["imanip"])
     seeds: list = field(default_factory=lambda: [0])
     demos: int = 20
+    #: record each scene in this many variations (same layout, another instruction)
+    variations_per_scene: int = 1
     steps: int = 1000
     base_steps: int = 2000
     batch_size: int = 4
@@ -85,7 +87,7 @@ class ExperimentConfig:
             raise ValueError(f"selector {self.selector!r}: choose one of {sorted(SELECTORS)} or none")
         if self.freeze is not None:
             freeze_groups(self.freeze if "," not in self.freeze else tuple(self.freeze.split(",")))
-        for key, low in (("demos", 1), ("steps", 0), ("base_steps", 0), ("batch_size", 1), ("warmup_steps", 0),
+        for key, low in (("demos", 1), ("variations_per_scene", 1), ("steps", 0), ("base_steps", 0), ("batch_size", 1), ("warmup_steps", 0),
                          ("episodes", 1), ("max_keyframes", 1), ("videos", 0)):
             if int(getattr(self, key)) < low:
                 raise ValueError(f"{key} must be >= {low}, got {getattr(self, key)}")

@@ -37,6 +37,9 @@ def test_prints_a_curve_offline_match_per_head_and_resumes(tmp_path, capsys):
     assert all(0.0 <= summary["train"][h] <= 1.0 for h in ("trans", "rot", "grip", "collision", "all"))
     # the keyframe observations alone, with how often the policy predicts where the tool stands
     assert summary["train_keyframes"]["samples"] == 4 and 0.0 <= summary["train_keyframes"]["stays"] <= 1.0
+    # whether it reads its instruction: the toy set has one, so there is nothing to swap
+    grounding = summary["instruction"]["train"]
+    assert grounding["moved"] is None and grounding["per_skill"]["toy"]["samples"] == 4
     assert [c["step"] for c in summary["curve"]] == [2, 4]
     assert {"loss_trans", "loss_rot", "loss_grip", "grad_norm"} <= set(summary["curve"][0])
     assert [e["step"] for e in summary["evals"]] == [2, 4]

@@ -47,8 +47,7 @@ def _outputs(policy, instruction):
 
 
 def test_the_instruction_moves_the_translation_logits_through_both_routes():
-    policy = VoxelPolicy(tiny_config(input_dropout=0.0, attn_dropout=0.0)).eval()
-    assert policy.config.language_film
+    policy = VoxelPolicy(tiny_config(language_film=True, input_dropout=0.0, attn_dropout=0.0)).eval()
     assert policy.perceiver.language_bias is not None and policy.decoder.language_film is not None
     # the voxel-token route alone (the FiLM starts as the identity)
     a, b = _outputs(policy, "turn left tap"), _outputs(policy, "turn right tap")
@@ -58,11 +57,11 @@ def test_the_instruction_moves_the_translation_logits_through_both_routes():
     assert {"perceiver.language_bias.proj.weight", "decoder.language_film.proj.weight"} <= named
 
 
-def test_the_paper_size_and_old_checkpoints_keep_the_cross_attention_route_only():
+def test_by_default_and_in_old_checkpoints_the_instruction_takes_the_cross_attention_route_only():
     from imanip.models import PolicyConfig
 
-    assert not PolicyConfig.paper().language_film
-    policy = VoxelPolicy(tiny_config(language_film=False))
+    assert not PolicyConfig.paper().language_film and not PolicyConfig.cpu().language_film
+    policy = VoxelPolicy(tiny_config())
     assert policy.perceiver.language_bias is None and policy.decoder.language_film is None
     state = policy_state(policy)
     del state["config"]["language_film"]  # written before the field existed

@@ -14,6 +14,10 @@ make the instruction as visible as the proprioception already is:
 
 Both normalise the pooled vector first: the token-embedding encoder starts at 0.02
 scale, so an unnormalised projection would hardly move for thousands of steps.
+
+``PolicyConfig.language_film`` switches both on. It is off by default: in the runs
+measured so far (docs/results.md) the policy did not read its instruction with them
+either, so they are there to be tried, not a measured gain.
 """
 
 from __future__ import annotations

@@ -94,13 +94,13 @@ class PolicyConfig:
     # training, the heatmap's argmax otherwise) and its patch token: on the five base
     # skills, all-heads match 0.37 instead of 0.30 on held-out demos at 1500 steps.
     local_features: bool = True
-    # The instruction, pooled over its tokens, is added to every voxel token and modulates
-    # the decoder's fused features (FiLM) before the heads read them. Reached only through
-    # the input cross-attention, where a handful of language tokens sit among hundreds of
-    # voxel tokens, it went unused: swapping the instruction for another variation's moved
-    # no prediction of the five-skill policy (docs/results.md), so the policy picked the
-    # tap, drawer, jar or item at random. Not in PerAct; the paper size keeps it off.
-    language_film: bool = True
+    # The instruction, pooled over its tokens, added to every voxel token and modulating the
+    # decoder's fused features (FiLM; imanip.models.conditioning). PerAct's only route, the
+    # input cross-attention, went unused: swapping the instruction for another variation's
+    # moved no prediction of the five-skill policy (docs/results.md). These routes did not
+    # change that within the hour's budget either (with scenes recorded in two variations),
+    # so they stay off until a run shows they help.
+    language_film: bool = False
     # A sub-voxel offset per voxel (3 channels beside the translation logits), read at the
     # argmax voxel: the position is no longer snapped to a voxel centre (up to half a
     # voxel per axis, 1 cm at 32^3). Not in PerAct; the paper size keeps it off.
@@ -147,7 +147,6 @@ class PolicyConfig:
             decoder_dim=64,
             head_hidden=256,
             offset_head=False,
-            language_film=False,
         )
         return dataclasses.replace(base, **overrides)
 

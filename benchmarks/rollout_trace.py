@@ -1,0 +1,88 @@
+"""Closed-loop episodes of a policy, keyframe by keyframe, beside the expert's waypoints on
+the same seed: where each prediction lands relative to the nearest waypoint (which one,
+how far, the rotation between them), whether the robot reached it, and how the episode
+ended. One JSON object per episode.
+
+    python benchmarks/rollout_trace.py runs/base5/policy.pt --skill turn_tap --episodes 3
+
+The episodes are the evaluation's (seeds from ``EVAL_SEED_BASE``, variations cycled), so
+a trace explains a row of ``imanip eval``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+
+def _angle_deg(a, b) -> float:
+    return 2.0 * math.degrees(math.acos(min(1.0, abs(float(np.dot(a, b))))))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint")
+    p.add_argument("--skill", required=True)
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--start", type=int, default=0, help="first episode index")
+    p.add_argument("--max-keyframes", type=int, default=25)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    from imanip.data.recording import run_expert_dense
+    from imanip.envs.maniskill_env import ManiSkillEnv
+    from imanip.evaluation.rollout import EVAL_SEED_BASE, policy_action, repeating
+    from imanip.registry import skills as suite
+    from imanip.training.checkpoint import load_policy
+
+    module, _ = load_policy(args.checkpoint)
+    module.eval()
+    env_id, count = suite().env_id(args.skill), suite().skill_class(args.skill).num_variations()
+    expert_env = ManiSkillEnv(env_id, obs_mode="state", action_mode="keyframe")
+    env = ManiSkillEnv(env_id, obs_mode="rgbd", action_mode="keyframe", max_keyframes=args.max_keyframes)
+    try:
+        for i in range(args.start, args.start + args.episodes):
+            seed, variation = EVAL_SEED_BASE + i, i % count
+            expert_ok, traj, _ = run_expert_dense(expert_env, seed, variation)
+            waypoints = traj.waypoint_targets
+            td = env.reset(TensorDict({"seed": torch.tensor(seed), "variation": torch.tensor(variation)}, []))
+            history, steps, ended = [], [], ""
+            while not td["done"].item():
+                action = policy_action(module, td)
+                history.append(action)
+                pos, quat = action[:3].numpy(), action[3:7].numpy()
+                dist = [float(np.linalg.norm(pos - w[0])) for w in waypoints]
+                j = int(np.argmin(dist))
+                tool = td["low_dim"][3:6].numpy()
+                row = dict(position=[round(float(x), 3) for x in pos], gripper_open=bool(action[7] > 0.5),
+                           ignore_collision=bool(action[8] > 0.5), nearest_waypoint=j,
+                           waypoint_distance_m=round(dist[j], 3),
+                           waypoint_rotation_deg=round(_angle_deg(quat, waypoints[j][1]), 1),
+                           waypoint_gripper_open=bool(waypoints[j][2]),
+                           tool_distance_m=round(float(np.linalg.norm(tool - pos)), 3))
+                steps.append(row)
+                ended = repeating(history)
+                if ended:
+                    break
+                td = env.step(td.set("action", action))["next"]
+                row["reached"] = bool(td["reached"].item())
+            success = bool(td["success"].item())
+            if not ended:
+                ended = "success" if success else ("unreachable" if td["terminated"].item() else "not solved")
+            print(json.dumps(dict(episode=i, seed=seed, variation=variation, instruction=str(td["instruction"]),
+                                  expert_ok=expert_ok, waypoints=len(waypoints), success=success, ended=ended,
+                                  keyframes=steps)), flush=True)
+    finally:
+        env.close()
+        expert_env.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
