@@ -206,15 +206,15 @@ def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_s
     samples (episode index 0, renumbered later) if it succeeded, and with ``dense`` its
     trajectory in ManiSkill's terms."""
     ok, traj, reason = run_expert_dense(env, seed, variation, dense=dense)
-    drawn = int(env.base.variation)
+    used = int(env.base.variation)  # the one given, else the one the seed drew
     if not ok:
-        return dict(seed=seed, variation=drawn, ok=False, reason=reason)
+        return dict(seed=seed, variation=used, ok=False, reason=reason)
     keys, targets = keyframe_targets(traj, keyframes, env.executor.n_arm)
     td = build_samples(env, traj, keys, targets, 0, augment_every, bounds, voxel_size, env.max_keyframes)
-    out = dict(seed=seed, variation=drawn, ok=True, samples=td, instruction=env.base.instruction, keyframes=keys,
+    out = dict(seed=seed, variation=used, ok=True, samples=td, instruction=env.base.instruction, keyframes=keys,
                agreement=_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends))
     if dense:
-        out["trajectory"] = episode_record(traj, seed, int(env.base.variation), env.base.control_mode, keys, targets)
+        out["trajectory"] = episode_record(traj, seed, used, env.base.control_mode, keys, targets)
     return out
 
 
