@@ -57,11 +57,12 @@ def test_the_instruction_moves_the_translation_logits_through_both_routes():
     assert {"perceiver.language_bias.proj.weight", "decoder.language_film.proj.weight"} <= named
 
 
-def test_by_default_and_in_old_checkpoints_the_instruction_takes_the_cross_attention_route_only():
+def test_the_paper_size_and_old_checkpoints_take_the_cross_attention_route_only():
     from imanip.models import PolicyConfig
 
-    assert not PolicyConfig.paper().language_film and not PolicyConfig.cpu().language_film
-    policy = VoxelPolicy(tiny_config())
+    assert not PolicyConfig.paper().language_film and PolicyConfig.cpu().language_film
+    assert not PolicyConfig.cpu(language_film=False).language_film
+    policy = VoxelPolicy(tiny_config(language_film=False))
     assert policy.perceiver.language_bias is None and policy.decoder.language_film is None
     state = policy_state(policy)
     del state["config"]["language_film"]  # written before the field existed

@@ -15,9 +15,13 @@ make the instruction as visible as the proprioception already is:
 Both normalise the pooled vector first: the token-embedding encoder starts at 0.02
 scale, so an unnormalised projection would hardly move for thousands of steps.
 
-``PolicyConfig.language_film`` switches both on. It is off by default: in the runs
-measured so far (docs/results.md) the policy did not read its instruction with them
-either, so they are there to be tried, not a measured gain.
+``PolicyConfig.language_film`` switches both on (the ``cpu`` size does). Measured
+(docs/results.md): with PerAct's route alone the ``cpu`` model could not fit two demos of
+one scene that differ only in their instruction; with these routes it does within 200
+steps, and trained without SE(3) augmentation on scenes recorded in two variations the
+five-skill policy's predictions follow the instruction on held-out layouts. With the
+augmentation's +-8 cm shifts the same routes stayed unused: the shift hides where in the
+grid "left" or "the bottom drawer" lies.
 """
 
 from __future__ import annotations

@@ -10,7 +10,8 @@ heads); they differ only in sizes and in the language encoder.
   ``im_channels * 2``); 512 is the width of the CLIP tokens they are projected from.
 * :meth:`PolicyConfig.cpu` - the size that trains on two CPU cores: a 32^3 grid, 4^3
   patches (512 tokens), 128 x 128 latents, depth 6, 4 x 32 latent heads, the offline
-  token-embedding language encoder, bf16 autocast where the device computes bf16 natively (``autocast="auto"``).
+  token-embedding language encoder, bf16 autocast where the device computes bf16 natively (``autocast="auto"``),
+  and the instruction's short routes (``language_film``).
 
 Four choices differ from PerAct in both sizes, each for a reason measured on the ``cpu``
 size (docs/results.md, ``benchmarks/learning.py``; the ``paper`` size could not be trained
@@ -95,11 +96,11 @@ class PolicyConfig:
     # skills, all-heads match 0.37 instead of 0.30 on held-out demos at 1500 steps.
     local_features: bool = True
     # The instruction, pooled over its tokens, added to every voxel token and modulating the
-    # decoder's fused features (FiLM; imanip.models.conditioning). PerAct's only route, the
-    # input cross-attention, went unused: swapping the instruction for another variation's
-    # moved no prediction of the five-skill policy (docs/results.md). These routes did not
-    # change that within the hour's budget either (with scenes recorded in two variations),
-    # so they stay off until a run shows they help.
+    # decoder's fused features (FiLM; imanip.models.conditioning). On in the cpu size: with
+    # PerAct's route alone (the input cross-attention) the cpu model could not tell apart two
+    # demos of one scene that differ only in their instruction (600 steps), with it they
+    # separate within 200 (docs/results.md). The paper size keeps PerAct's route, which
+    # grounds CLIP tokens over PerAct's 600k steps; that is untested here.
     language_film: bool = False
     # A sub-voxel offset per voxel (3 channels beside the translation logits), read at the
     # argmax voxel: the position is no longer snapped to a voxel centre (up to half a
@@ -122,7 +123,7 @@ class PolicyConfig:
     # -- named sizes ----------------------------------------------------------------
     @classmethod
     def cpu(cls, **overrides) -> "PolicyConfig":
-        return dataclasses.replace(cls(), **overrides)
+        return dataclasses.replace(cls(language_film=True), **overrides)
 
     @classmethod
     def paper(cls, **overrides) -> "PolicyConfig":

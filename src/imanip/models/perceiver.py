@@ -182,9 +182,13 @@ class ExtendablePerceiverIO(nn.Module):
         return total
 
     def forward(
-        self, voxel_tokens: Tensor, lang_tokens: Tensor, lang_pad_mask: Tensor, proprio_token: Tensor
+        self, voxel_tokens: Tensor, lang_tokens: Tensor, lang_pad_mask: Tensor, proprio_token: Tensor,
+        pooled: Optional[Tensor] = None,
     ) -> tuple[Tensor, Tensor]:
-        """-> (output tokens (B, num_patches, token_dim), latents (B, num_latents, latent_dim))."""
+        """-> (output tokens (B, num_patches, token_dim), latents (B, num_latents, latent_dim)).
+
+        ``pooled``: the instruction already pooled (:func:`pooled_language`) by a caller that
+        needs it too; computed here when the language bias needs it and none is given."""
         bsz = voxel_tokens.shape[0]
         if voxel_tokens.shape[1:] != (self.num_patches, self.token_dim):
             raise ValueError(
@@ -214,7 +218,9 @@ class ExtendablePerceiverIO(nn.Module):
         # "where is the gripper, is it open, how far along are we" decides the next keyframe.
         vox = voxel_tokens + self.voxel_pos + self.type_embed[self.TYPE_VOXEL] + proprio_token
         if self.language_bias is not None:
-            vox = vox + self.language_bias(pooled_language(lang_tokens, lang_pad_mask)).to(vox.dtype)
+            if pooled is None:
+                pooled = pooled_language(lang_tokens, lang_pad_mask)
+            vox = vox + self.language_bias(pooled).to(vox.dtype)
         lang = self.lang_proj(lang_tokens) + self.lang_pos[:n_lang] + self.type_embed[self.TYPE_LANGUAGE]
         prop = proprio_token + self.type_embed[self.TYPE_PROPRIO]
         context = self.cross_norm_context(torch.cat([vox, lang, prop], dim=1))

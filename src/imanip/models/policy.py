@@ -257,8 +257,8 @@ class VoxelPolicy(nn.Module):
             feats = self.voxel_encoder(grid)
             tokens = self.patchify(feats)
             proprio = self.proprio_encoder(low_dim)
-            out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio)
             language = pooled_language(lang, lang_pad) if self.config.language_film else None
+            out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio, pooled=language)
             out = self.decoder(out_tokens, feats, low_dim, target_index, language)
         return {k: out[k].float() for k in OUTPUT_KEYS + ("offset",) if k in out}
 
