@@ -29,7 +29,7 @@ and prints, one JSON object per line:
 Demos are recorded once into ``--data-dir`` (the experiments' cache layout) unless
 ``--data`` names dataset folders. ``--set key=value`` overrides a ``PolicyConfig`` field
 (``--set conv_norm=none --set proprio_to_heads=false --set head_norm=false --set
-local_features=false`` is PerAct's own architecture; ``--max-yaw-deg 45`` its yaw
+local_features=false --set language_film=false`` is PerAct's own architecture; ``--max-yaw-deg 45`` its yaw
 augmentation). With ``--checkpoint PATH`` the run is resumable (``--resume``), and
 ``--stop-at N`` ends a call at step N on the full run's schedule (A/B tests that continue
 the better arm).

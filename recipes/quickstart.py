@@ -5,7 +5,8 @@ experts in the simulator, the voxel policy trained on them, each stage evaluated
 closed loop. ``budget=cpu`` (20 demos, 2500 base steps, 800 steps for the new skill,
 ``KEYFRAME_SAMPLING``) took 51 min 48 s on two CPU cores without native bf16, demos
 recorded fresh, and ended the base stage with open_drawer 40 %, turn_tap 60 %
-(docs/results.md; about 20 minutes where bf16 is native); ``budget=smoke`` takes a few
+(docs/results.md; about 20 minutes where bf16 is native; measured before the ``cpu``
+size's ``language_film`` default); ``budget=smoke`` takes a few
 minutes (CI); ``budget=paper`` uses the paper's settings.
 
     imanip run recipes/quickstart.py [--set budget=smoke] [--set methods=imanip,finetune]

@@ -2,7 +2,9 @@
 
 Both sizes keep every structural part (UNet voxel encoder, patch tokens, language,
 proprio, latents with extendable self-attention, prompts, latent decoder, the four
-heads); they differ only in sizes and in the language encoder.
+heads); they differ in sizes, in the language encoder, and in two options the ``cpu``
+size turns on: the sub-voxel offset head and the instruction's short routes
+(``language_film``).
 
 * :meth:`PolicyConfig.paper` - the iManip / PerAct size: a 100^3 grid, 5^3 patches
   (8000 tokens), 2048 x 512 latents, depth 6, 8 x 64 latent heads, 1 x 64 cross head,
@@ -20,7 +22,7 @@ here, so it takes them on that evidence): GroupNorm in the 3D convolutions
 (``proprio_to_heads``), a LayerNorm on that MLP's output (``head_norm``) and the features
 at the target voxel read by that MLP (``local_features``). Without the first three the
 ``cpu`` size could not fit even one demo; ``conv_norm=None, proprio_to_heads=False,
-head_norm=False, local_features=False`` is PerAct's own architecture.
+head_norm=False, local_features=False, language_film=False`` is PerAct's own architecture.
 
 Use ``dataclasses.replace(cfg, ...)`` for variants (the scene bounds, above all).
 """
