@@ -5,8 +5,9 @@ ended. One JSON object per episode.
 
     python benchmarks/rollout_trace.py runs/base5/policy.pt --skill turn_tap --episodes 3
 
-The episodes are the evaluation's (seeds from ``EVAL_SEED_BASE``, variations cycled), so
-a trace explains a row of ``imanip eval``.
+The episodes are the evaluation's (seeds from ``EVAL_SEED_BASE``, variations cycled, the
+same loop and stop rules through ``run_episode``'s hooks), so a trace explains a row of
+``imanip eval``.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def main(argv=None) -> int:
 
     from imanip.data.recording import run_expert_dense
     from imanip.envs.maniskill_env import ManiSkillEnv
-    from imanip.evaluation.rollout import EVAL_SEED_BASE, policy_action, repeating
+    from imanip.evaluation.rollout import EVAL_SEED_BASE, run_episode
     from imanip.registry import skills as suite
     from imanip.training.checkpoint import load_policy
 
@@ -51,30 +52,25 @@ def main(argv=None) -> int:
             seed, variation = EVAL_SEED_BASE + i, i % count
             expert_ok, traj, _ = run_expert_dense(expert_env, seed, variation)
             waypoints = traj.waypoint_targets
-            td = env.reset(TensorDict({"seed": torch.tensor(seed), "variation": torch.tensor(variation)}, []))
-            history, steps, ended = [], [], ""
-            while not td["done"].item():
-                action = policy_action(module, td)
-                history.append(action)
+            steps = []
+
+            def note(td, action):
                 pos, quat = action[:3].numpy(), action[3:7].numpy()
                 dist = [float(np.linalg.norm(pos - w[0])) for w in waypoints]
                 j = int(np.argmin(dist))
                 tool = td["low_dim"][3:6].numpy()
-                row = dict(position=[round(float(x), 3) for x in pos], gripper_open=bool(action[7] > 0.5),
-                           ignore_collision=bool(action[8] > 0.5), nearest_waypoint=j,
-                           waypoint_distance_m=round(dist[j], 3),
-                           waypoint_rotation_deg=round(_angle_deg(quat, waypoints[j][1]), 1),
-                           waypoint_gripper_open=bool(waypoints[j][2]),
-                           tool_distance_m=round(float(np.linalg.norm(tool - pos)), 3))
-                steps.append(row)
-                ended = repeating(history)
-                if ended:
-                    break
-                td = env.step(td.set("action", action))["next"]
-                row["reached"] = bool(td["reached"].item())
-            success = bool(td["success"].item())
-            if not ended:
-                ended = "success" if success else ("unreachable" if td["terminated"].item() else "not solved")
+                steps.append(dict(position=[round(float(x), 3) for x in pos], gripper_open=bool(action[7] > 0.5),
+                                  ignore_collision=bool(action[8] > 0.5), nearest_waypoint=j,
+                                  waypoint_distance_m=round(dist[j], 3),
+                                  waypoint_rotation_deg=round(_angle_deg(quat, waypoints[j][1]), 1),
+                                  waypoint_gripper_open=bool(waypoints[j][2]),
+                                  tool_distance_m=round(float(np.linalg.norm(tool - pos)), 3)))
+
+            def arrived(n, td):
+                steps[n - 1]["reached"] = bool(td["reached"].item())
+
+            success, _, reason, td = run_episode(module, env, seed, variation, on_action=note, on_step=arrived)
+            ended = reason or "success"
             print(json.dumps(dict(episode=i, seed=seed, variation=variation, instruction=str(td["instruction"]),
                                   expert_ok=expert_ok, waypoints=len(waypoints), success=success, ended=ended,
                                   keyframes=steps)), flush=True)

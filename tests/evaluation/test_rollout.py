@@ -141,3 +141,28 @@ def test_videos_hold_the_dense_motion_between_keyframes(simulator, monkeypatch, 
     frames = read_video(paths[0])
     # more than one frame per keyframe plus the held outcome: the motion itself is in the video
     assert frames.shape[0] > 2 + 20 and frames.shape[1] == 3
+
+
+@pytest.mark.slow
+def test_run_episode_hooks_see_every_prediction_and_every_executed_keyframe(simulator, monkeypatch):
+    from imanip.envs.maniskill_env import ManiSkillEnv
+    from imanip.evaluation import rollout
+    from imanip.registry import skills as suite
+
+    def hover(module, obs):
+        return torch.cat([obs["low_dim"][3:6], DOWN_OPEN])
+
+    monkeypatch.setattr(rollout, "policy_action", hover)
+    seen, steps, first = [], [], []
+    env = ManiSkillEnv(suite().env_id("open_drawer"), obs_mode="rgbd", action_mode="keyframe", max_keyframes=10,
+                       executor_kwargs=dict(planner="screw"))
+    try:
+        ok, n, reason, td = rollout.run_episode(
+            None, env, rollout.EVAL_SEED_BASE, 0, on_action=lambda obs, a: seen.append(a),
+            on_step=lambda k, obs: steps.append((k, bool(obs["reached"].item()))), first=lambda obs: first.append(obs))
+    finally:
+        env.close()
+    assert (ok, reason) == (False, "stuck")
+    assert len(first) == 1
+    # the prediction that ended the episode was seen but never executed
+    assert len(seen) == n + 1 and [k for k, _ in steps] == list(range(1, n + 1))

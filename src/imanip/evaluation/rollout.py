@@ -83,6 +83,48 @@ def policy_action(module, obs: TensorDict) -> torch.Tensor:
     return action
 
 
+def run_episode(module, env: ManiSkillEnv, seed: int, variation: int,
+                on_action: Optional[Callable[[TensorDict, torch.Tensor], None]] = None,
+                on_step: Optional[Callable[[int, TensorDict], None]] = None, first=None):
+    """One closed-loop episode under the stop rules above: ``(success, keyframes, reason,
+    final observation)``, ``reason`` "" on success, else ``"stuck"``, ``"looping"``,
+    ``"unreachable"`` or ``"not solved"``.
+
+    ``on_action(obs, action)`` sees each prediction with the observation it came from
+    (before the stop rules, so a trace shows the repeat that ended the episode);
+    ``on_step(n, obs)`` sees the observation after the ``n``-th executed keyframe;
+    ``first(obs)`` sees the observation after reset. Tools that explain an episode hook in
+    here, so they cannot drift from what :func:`evaluate_skills` scores.
+    """
+
+    td = env.reset(TensorDict({"seed": torch.tensor(seed), "variation": torch.tensor(variation)}, []))
+    if first is not None:
+        first(td)
+    n, history, circling = 0, [], ""
+    while not td["done"].item():
+        action = policy_action(module, td)
+        if on_action is not None:
+            on_action(td, action)
+        history.append(action)
+        circling = repeating(history)
+        if circling:
+            break
+        td = env.step(td.set("action", action))["next"]
+        n += 1
+        if on_step is not None:
+            on_step(n, td)
+    ok = bool(td["success"].item())
+    if ok:
+        reason = ""
+    elif circling:
+        reason = circling
+    else:
+        # terminated without success: the environment ended it on a keyframe that IK or
+        # the planner could not reach; otherwise it ran out of keyframes
+        reason = "unreachable" if td["terminated"].item() else "not solved"
+    return ok, n, reason, td
+
+
 def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: int, video_dir=None, progress=None,
                   executor_kwargs=None, videos: Optional[int] = None, video_every: int = 2):
     """Episodes ``indices`` of one skill: [(index, success, keyframes, failure reason, seconds,
@@ -96,32 +138,20 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
     out = []
     try:
         for i in indices:
-            td = env.reset(TensorDict({"seed": torch.tensor(seed_base + i), "variation": torch.tensor(i % count)}, []))
             recorder = None
-            if video_dir and (videos is None or i < videos):
+            filmed = bool(video_dir) and (videos is None or i < videos)
+
+            def start(td):
+                nonlocal recorder
                 recorder = RolloutRecorder(env, str(td.get("instruction")), max_keyframes, video_every).attach()
                 recorder.snapshot(td["rgb"])
-            n, history, circling = 0, [], ""
+
+            def advance(n, td):
+                recorder.keyframe = n
+
             t0 = time.perf_counter()
-            while not td["done"].item():
-                action = policy_action(module, td)
-                history.append(action)
-                circling = repeating(history)
-                if circling:
-                    break
-                td = env.step(td.set("action", action))["next"]
-                n += 1
-                if recorder is not None:
-                    recorder.keyframe = n
-            ok = bool(td["success"].item())
-            if ok:
-                reason = ""
-            elif circling:
-                reason = circling
-            else:
-                # terminated without success: the environment ended it on a keyframe that IK or
-                # the planner could not reach; otherwise it ran out of keyframes
-                reason = "unreachable" if td["terminated"].item() else "not solved"
+            ok, n, reason, _ = run_episode(module, env, seed_base + i, i % count,
+                                           on_step=advance if filmed else None, first=start if filmed else None)
             seconds = round(time.perf_counter() - t0, 3)
             video = ""
             if recorder is not None:

@@ -208,6 +208,7 @@ class ExtendablePerceiverIO(nn.Module):
                 f"ExtendablePerceiverIO: language pad mask must be {tuple(lang_tokens.shape[:2])}, "
                 f"got {tuple(lang_pad_mask.shape)}"
             )
+        lang_pad_mask = lang_pad_mask.bool()  # True marks padding; a 0/1 float mask means the same
         if proprio_token.shape != (bsz, 1, self.token_dim):
             raise ValueError(
                 f"ExtendablePerceiverIO: proprio token must be ({bsz}, 1, {self.token_dim}), got {tuple(proprio_token.shape)}"
@@ -220,6 +221,10 @@ class ExtendablePerceiverIO(nn.Module):
         if self.language_bias is not None:
             if pooled is None:
                 pooled = pooled_language(lang_tokens, lang_pad_mask)
+            elif pooled.shape != (bsz, self.lang_dim):
+                raise ValueError(
+                    f"ExtendablePerceiverIO: pooled instruction must be ({bsz}, {self.lang_dim}), got {tuple(pooled.shape)}"
+                )
             vox = vox + self.language_bias(pooled).to(vox.dtype)
         lang = self.lang_proj(lang_tokens) + self.lang_pos[:n_lang] + self.type_embed[self.TYPE_LANGUAGE]
         prop = proprio_token + self.type_embed[self.TYPE_PROPRIO]
