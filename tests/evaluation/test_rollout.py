@@ -153,16 +153,19 @@ def test_run_episode_hooks_see_every_prediction_and_every_executed_keyframe(simu
         return torch.cat([obs["low_dim"][3:6], DOWN_OPEN])
 
     monkeypatch.setattr(rollout, "policy_action", hover)
-    seen, steps, first = [], [], []
+    seen, steps, first = [], [], []  # (observation, action), (n, observation), observation
     env = ManiSkillEnv(suite().env_id("open_drawer"), obs_mode="rgbd", action_mode="keyframe", max_keyframes=10,
                        executor_kwargs=dict(planner="screw"))
     try:
         ok, n, reason, td = rollout.run_episode(
-            None, env, rollout.EVAL_SEED_BASE, 0, on_action=lambda obs, a: seen.append(a),
-            on_step=lambda k, obs: steps.append((k, bool(obs["reached"].item()))), first=lambda obs: first.append(obs))
+            None, env, rollout.EVAL_SEED_BASE, 0, on_action=lambda obs, a: seen.append((obs, a)),
+            on_step=lambda k, obs: steps.append((k, obs)), first=lambda obs: first.append(obs))
     finally:
         env.close()
     assert (ok, reason) == (False, "stuck")
     assert len(first) == 1
     # the prediction that ended the episode was seen but never executed
     assert len(seen) == n + 1 and [k for k, _ in steps] == list(range(1, n + 1))
+    # each prediction comes from the observation before its step: the reset's, then each step's
+    assert seen[0][0] is first[0] and all(seen[k][0] is steps[k - 1][1] for k in range(1, n + 1))
+    assert steps[-1][1] is td

@@ -165,14 +165,21 @@ def test_growth_rejects_bad_requests():
         policy.freeze(["everything"])
 
 
-def test_a_pooled_instruction_of_the_wrong_shape_is_named():
+def test_padding_is_ignored_and_a_bad_mask_or_pooled_instruction_is_named():
     from imanip.models.perceiver import ExtendablePerceiverIO
 
     net = ExtendablePerceiverIO(num_patches=8, token_dim=16, lang_dim=12, lang_max_length=4, num_latents=4,
                                 latent_dim=16, depth=1, latent_heads=2, latent_dim_head=8, cross_heads=1,
                                 cross_dim_head=8, language_bias=True).eval()
-    vox, lang, pad, prop = torch.randn(2, 8, 16), torch.randn(2, 4, 12), torch.zeros(2, 4), torch.randn(2, 1, 16)
+    vox, lang, prop = torch.randn(2, 8, 16), torch.randn(2, 4, 12), torch.randn(2, 1, 16)
+    pad = torch.tensor([[False, False, True, True], [False, False, False, True]])
     out, _ = net(vox, lang, pad, prop)
     assert out.shape == (2, 8, 16)
+    # padded tokens are ignored: changing them changes nothing
+    noisy = lang.clone()
+    noisy[0, 2:] = 100.0
+    assert torch.allclose(net(vox, noisy, pad, prop)[0], out, atol=1e-5)
+    with pytest.raises(ValueError, match="pad mask must be bool, True marking padding; got torch.float32"):
+        net(vox, lang, pad.float(), prop)
     with pytest.raises(ValueError, match=r"pooled instruction must be \(2, 12\), got \(2, 16\)"):
         net(vox, lang, pad, prop, pooled=torch.randn(2, 16))

@@ -208,7 +208,10 @@ class ExtendablePerceiverIO(nn.Module):
                 f"ExtendablePerceiverIO: language pad mask must be {tuple(lang_tokens.shape[:2])}, "
                 f"got {tuple(lang_pad_mask.shape)}"
             )
-        lang_pad_mask = lang_pad_mask.bool()  # True marks padding; a 0/1 float mask means the same
+        if lang_pad_mask.dtype != torch.bool:
+            # a 0/1 mask could mean either convention (Hugging Face's marks real tokens)
+            raise ValueError(f"ExtendablePerceiverIO: language pad mask must be bool, True marking padding; "
+                             f"got {lang_pad_mask.dtype}")
         if proprio_token.shape != (bsz, 1, self.token_dim):
             raise ValueError(
                 f"ExtendablePerceiverIO: proprio token must be ({bsz}, 1, {self.token_dim}), got {tuple(proprio_token.shape)}"
