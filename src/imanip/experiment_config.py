@@ -178,10 +178,17 @@ SMOKE_BUDGET = dict(demos=1, base_steps=10, steps=5, batch_size=2, warmup_steps=
 #: its keyframe observation, and never a frame that already stands at its target
 #: (docs/results.md, "Frames that stand at their target")
 KEYFRAME_SAMPLING = dict(keyframe_share=0.5, arrival_radius=0.03)
+#: the study's cpu budget trains without SE(3) augmentation, as the shared base policy
+#: (docs/results/base5.json) was trained: its shifts, even of one voxel, kept the
+#: instruction from being grounded (docs/results.md, "Reading the instruction" and "Even a
+#: small shift"). At 20 demos per skill, 20 scenes did better closed loop than 10 scenes in
+#: two variations (47.2 % against 39.2 %), so the demos stay one variation per scene. The
+#: quickstart keeps the budget it was measured with until it is measured with this one.
+NO_AUGMENTATION = dict(augment=False)
 STUDY_BUDGETS = {
     "smoke": SMOKE_BUDGET,
     "cpu": dict(demos=20, base_steps=6000, steps=2000, batch_size=4, warmup_steps=200, episodes=25,
-                **KEYFRAME_SAMPLING),
+                **KEYFRAME_SAMPLING, **NO_AUGMENTATION),
     "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper",
                   **KEYFRAME_SAMPLING),
 }
