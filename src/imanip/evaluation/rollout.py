@@ -85,7 +85,8 @@ def policy_action(module, obs: TensorDict) -> torch.Tensor:
 
 def run_episode(module, env: ManiSkillEnv, seed: int, variation: int,
                 on_action: Optional[Callable[[TensorDict, torch.Tensor], None]] = None,
-                on_step: Optional[Callable[[int, TensorDict], None]] = None, first=None):
+                on_step: Optional[Callable[[int, TensorDict], None]] = None,
+                first: Optional[Callable[[TensorDict], None]] = None):
     """One closed-loop episode under the stop rules above: ``(success, keyframes, reason,
     final observation)``, ``reason`` "" on success, else ``"stuck"``, ``"looping"``,
     ``"unreachable"`` or ``"not solved"``.

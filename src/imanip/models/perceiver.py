@@ -233,7 +233,7 @@ class ExtendablePerceiverIO(nn.Module):
         prop = proprio_token + self.type_embed[self.TYPE_PROPRIO]
         context = self.cross_norm_context(torch.cat([vox, lang, prop], dim=1))
         pad = torch.cat(
-            [lang_pad_mask.new_zeros(bsz, self.num_patches), lang_pad_mask.bool(), lang_pad_mask.new_zeros(bsz, 1)],
+            [lang_pad_mask.new_zeros(bsz, self.num_patches), lang_pad_mask, lang_pad_mask.new_zeros(bsz, 1)],
             dim=1,
         )
 
