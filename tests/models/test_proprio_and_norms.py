@@ -117,3 +117,21 @@ def test_local_feature_heads_read_the_demonstrated_voxel_in_training_and_the_arg
         forced = module.policy(td["obs", "points"], td["obs", "colors"], td["obs", "low_dim"], list(td["instruction"]),
                                target_index=argmax)
     assert torch.allclose(forced["rot"], plain["q", "rot"])
+
+
+def test_without_timestep_input_the_outputs_ignore_the_timestep_but_not_the_gripper():
+    torch.manual_seed(0)
+    td = make_batch(batch=2, n=256, seed=5)
+    for key in ("points", "colors", "low_dim"):
+        td["obs", key][1] = td["obs", key][0]
+    instruction = td["instruction"][0]
+    td["obs", "low_dim"][1, -1] -= 1.2  # the same state, later in the episode
+    for timestep_input in (True, False):
+        module = VoxelPolicyModule(VoxelPolicy(tiny_config(timestep_input=timestep_input))).eval()
+        out = module(td.clone().set("instruction", [instruction] * 2))
+        moved = (out["q", "trans"][0] - out["q", "trans"][1]).abs().max()
+        assert (moved > 0) == timestep_input, f"timestep_input={timestep_input}: trans moved by {moved}"
+    # the rest of the proprioception still counts without the timestep
+    td["obs", "low_dim"][1, 0] += 1.0
+    out = module(td.clone().set("instruction", [instruction] * 2))
+    assert (out["q", "grip"][0] - out["q", "grip"][1]).abs().max() > 0

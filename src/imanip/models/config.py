@@ -108,6 +108,11 @@ class PolicyConfig:
     # argmax voxel: the position is no longer snapped to a voxel centre (up to half a
     # voxel per axis, 1 cm at 32^3). Not in PerAct; the paper size keeps it off.
     offset_head: bool = True
+    # The proprioception's last feature, the timestep (keyframes passed), read or not (it is
+    # then held at 0 after standardisation). PerAct reads it. Without it the phase of a task
+    # has to come from the scene and the gripper: a first keyframe that misses its handle then
+    # looks like a frame on the way to it, not like the step after it.
+    timestep_input: bool = True
     # iManip growth defaults
     prompt_length: int = 16
     extension_dim: int = 8

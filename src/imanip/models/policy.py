@@ -253,6 +253,8 @@ class VoxelPolicy(nn.Module):
         if self.config.channels_last:
             grid = grid.contiguous(memory_format=torch.channels_last_3d)
         low_dim = self.proprio_norm(low_dim)
+        if not self.config.timestep_input:
+            low_dim = torch.cat([low_dim[:, :-1], torch.zeros_like(low_dim[:, -1:])], dim=1)
         with self._autocast(grid.device):
             feats = self.voxel_encoder(grid)
             tokens = self.patchify(feats)
