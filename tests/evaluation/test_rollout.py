@@ -16,15 +16,17 @@ def test_episodes_are_reproducible_and_workers_do_not_change_results(simulator):
     torch.set_num_threads(1)
     try:
         # Screw motions only: RRT-Connect's random stream is process-wide and cannot be seeded.
-        one = evaluate_skills(module, ["open_drawer"], episodes=2, max_keyframes=2, workers=1,
+            # Two skills, so a worker process switches environments between its episodes.
+        one = evaluate_skills(module, ["open_drawer", "turn_tap"], episodes=3, max_keyframes=2, workers=1,
                               executor_kwargs=dict(planner="screw"))
     finally:
         torch.set_num_threads(threads)
-    two = evaluate_skills(module, ["open_drawer"], episodes=2, max_keyframes=2, workers=2,
+    two = evaluate_skills(module, ["open_drawer", "turn_tap"], episodes=3, max_keyframes=2, workers=2,
                           executor_kwargs=dict(planner="screw"))
-    assert one["open_drawer"]["per_episode"] == two["open_drawer"]["per_episode"]
-    assert one["open_drawer"]["keyframes_mean"] == two["open_drawer"]["keyframes_mean"]
-    assert 0 <= one["open_drawer"]["success"] <= 1
+    for skill in ("open_drawer", "turn_tap"):
+        for key in ("per_episode", "per_episode_keyframes", "per_episode_reason", "successes"):
+            assert one[skill][key] == two[skill][key], (skill, key)
+        assert len(two[skill]["per_episode"]) == 3 and 0 <= one[skill]["success"] <= 1
 
 
 def test_unknown_skill_is_named():

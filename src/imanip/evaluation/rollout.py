@@ -126,39 +126,50 @@ def run_episode(module, env: ManiSkillEnv, seed: int, variation: int,
     return ok, n, reason, td
 
 
+def _episode_env(skill: str, max_keyframes: int, executor_kwargs=None) -> ManiSkillEnv:
+    return ManiSkillEnv(suite().env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes,
+                        executor_kwargs=executor_kwargs)
+
+
+def _episode_row(module, env: ManiSkillEnv, skill: str, i: int, seed_base: int, video_dir=None,
+                 max_keyframes: int = 25, video_every: int = 2):
+    """Episode ``i`` of ``skill`` on ``env``: (index, success, keyframes, failure reason,
+    seconds, video path or ""). With ``video_dir`` it is filmed at the control rate."""
+
+    recorder = None
+
+    def start(td):
+        nonlocal recorder
+        recorder = RolloutRecorder(env, str(td.get("instruction")), max_keyframes, video_every).attach()
+        recorder.snapshot(td["rgb"])
+
+    def advance(n, td):
+        recorder.keyframe = n
+
+    count = suite().skill_class(skill).num_variations()
+    t0 = time.perf_counter()
+    ok, n, reason, _ = run_episode(module, env, seed_base + i, i % count,
+                                   on_step=advance if video_dir else None, first=start if video_dir else None)
+    seconds = round(time.perf_counter() - t0, 3)
+    video = ""
+    if recorder is not None:
+        name = f"{skill}_ep{i:03d}_{'ok' if ok else 'fail'}.mp4"
+        video = str(recorder.finish(ok, reason, Path(video_dir) / name))
+    return i, ok, n, reason, seconds, video
+
+
 def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: int, video_dir=None, progress=None,
                   executor_kwargs=None, videos: Optional[int] = None, video_every: int = 2):
-    """Episodes ``indices`` of one skill: [(index, success, keyframes, failure reason, seconds,
-    video path or "")]. With ``video_dir``, episodes with index < ``videos`` (all when None)
-    are filmed at the control rate (every ``video_every`` control steps)."""
+    """Episodes ``indices`` of one skill in this process, rows as :func:`_episode_row`'s;
+    episodes with index < ``videos`` (all when None) are filmed into ``video_dir``."""
 
-    cls = suite().skill_class(skill)
-    env = ManiSkillEnv(suite().env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes,
-                       executor_kwargs=executor_kwargs)
-    count = cls.num_variations()
+    env = _episode_env(skill, max_keyframes, executor_kwargs)
     out = []
     try:
         for i in indices:
-            recorder = None
             filmed = bool(video_dir) and (videos is None or i < videos)
-
-            def start(td):
-                nonlocal recorder
-                recorder = RolloutRecorder(env, str(td.get("instruction")), max_keyframes, video_every).attach()
-                recorder.snapshot(td["rgb"])
-
-            def advance(n, td):
-                recorder.keyframe = n
-
-            t0 = time.perf_counter()
-            ok, n, reason, _ = run_episode(module, env, seed_base + i, i % count,
-                                           on_step=advance if filmed else None, first=start if filmed else None)
-            seconds = round(time.perf_counter() - t0, 3)
-            video = ""
-            if recorder is not None:
-                name = f"{skill}_ep{i:03d}_{'ok' if ok else 'fail'}.mp4"
-                video = str(recorder.finish(ok, reason, Path(video_dir) / name))
-            out.append((i, ok, n, reason, seconds, video))
+            out.append(_episode_row(module, env, skill, i, seed_base, video_dir if filmed else None, max_keyframes,
+                                    video_every))
             if progress is not None:
                 progress(skill, len(out), sum(o[1] for o in out))
     finally:
@@ -166,16 +177,41 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
     return out
 
 
-def _worker(policy_state, skill, indices, max_keyframes, seed_base, executor_kwargs=None):
+# One evaluation worker process's policy and environment. The pool hands out one episode
+# per task, so no worker idles while another finishes a long batch; the policy is loaded
+# once per process, and the environment is kept while consecutive tasks share a skill.
+_WORKER: dict = {}
+
+
+def _init_worker(policy_state, max_keyframes, executor_kwargs=None):
     import os
+    from multiprocessing.util import Finalize
 
     # Each worker is one of the machine's cores: no intra-op threads fighting each other.
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     # A rebuilt module starts in training mode: without eval() its dropout would make the
     # workers' episodes differ from one process's.
-    module = build_policy(policy_state).eval()
-    return skill, _run_episodes(module, skill, indices, max_keyframes, seed_base, executor_kwargs=executor_kwargs)
+    _WORKER.update(module=build_policy(policy_state).eval(), max_keyframes=max_keyframes,
+                   executor_kwargs=executor_kwargs, skill=None, env=None)
+    # multiprocessing's children leave through os._exit, past atexit; its finalizers run.
+    Finalize(None, _close_worker_env, exitpriority=10)
+
+
+def _close_worker_env():
+    env = _WORKER.get("env")
+    if env is not None:
+        _WORKER["env"] = None
+        env.close()
+
+
+def _worker_episode(skill: str, i: int, seed_base: int):
+    if _WORKER["skill"] != skill:
+        _close_worker_env()
+        _WORKER["env"] = _episode_env(skill, _WORKER["max_keyframes"], _WORKER["executor_kwargs"])
+        _WORKER["skill"] = skill
+    return skill, _episode_row(_WORKER["module"], _WORKER["env"], skill, i, seed_base,
+                               max_keyframes=_WORKER["max_keyframes"])
 
 
 def default_workers() -> int:
@@ -227,14 +263,13 @@ def evaluate_skills(
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        state = policy_state(module)
-        chunks = [(s, list(range(episodes))[w::workers]) for s in skills for w in range(workers)]
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(_worker, state, s, idx, max_keyframes, seed_base, executor_kwargs)
-                       for s, idx in chunks if idx]
+        # Tasks go out skill by skill, so a worker rebuilds its environment about once per skill.
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                 initargs=(policy_state(module), max_keyframes, executor_kwargs)) as pool:
+            futures = [pool.submit(_worker_episode, s, i, seed_base) for s in skills for i in range(episodes)]
             for fut in as_completed(futures):
-                skill, rows = fut.result()
-                per_skill[skill] += rows
+                skill, row = fut.result()
+                per_skill[skill].append(row)
                 if progress is not None:
                     progress(skill, len(per_skill[skill]), sum(r[1] for r in per_skill[skill]))
     results = {}
