@@ -183,7 +183,8 @@ KEYFRAME_SAMPLING = dict(keyframe_share=0.5, arrival_radius=0.03)
 #: instruction from being grounded (docs/results.md, "Reading the instruction" and "Even a
 #: small shift"). At 20 demos per skill, 20 scenes did better closed loop than 10 scenes in
 #: two variations (47.2 % against 39.2 %), so the demos stay one variation per scene. The
-#: quickstart keeps the budget it was measured with until it is measured with this one.
+#: quickstart's cpu budget trains without it too (base stage 50 % / 80 %, against 40 % / 60 %
+#: with it).
 NO_AUGMENTATION = dict(augment=False)
 STUDY_BUDGETS = {
     "smoke": SMOKE_BUDGET,
