@@ -16,7 +16,7 @@ def test_episodes_are_reproducible_and_workers_do_not_change_results(simulator):
     torch.set_num_threads(1)
     try:
         # Screw motions only: RRT-Connect's random stream is process-wide and cannot be seeded.
-            # Two skills, so a worker process switches environments between its episodes.
+        # Two skills, so a worker process switches environments between its episodes.
         one = evaluate_skills(module, ["open_drawer", "turn_tap"], episodes=3, max_keyframes=2, workers=1,
                               executor_kwargs=dict(planner="screw"))
     finally:

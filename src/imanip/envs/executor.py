@@ -212,19 +212,17 @@ class KeyframeExecutor:
 
     def step(self, arm_qpos: np.ndarray) -> dict:
         action = np.concatenate([arm_qpos[: self.n_arm], [self.gripper_command]]).astype(np.float32)
+        # Recorders (videos, trajectory files) read the joint command of the step just taken.
+        self.last_action = action
         if self.on_step is None:
             # Only a move's last state is scored (move_to ends on env.evaluate()), so with no
             # hook reading each step, skip ManiSkill's per-step evaluate and observation: they
             # were a fifth of an evaluation episode. The task's control-step hooks still run.
             self.env._step_action(action)
             self.env._elapsed_steps += 1
-            self.last_action = action
             return {}
         obs, reward, terminated, truncated, info = self.env.step(action)
-        # Recorders (videos, trajectory files) read the joint command of the step just taken.
-        self.last_action = action
-        if self.on_step is not None:
-            self.on_step(info)
+        self.on_step(info)
         return info
 
     def hold(self, arm_qpos: np.ndarray, steps: int, until_static: bool = False) -> tuple[int, dict]:
