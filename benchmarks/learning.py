@@ -183,6 +183,8 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=0, help="closed-loop episodes per skill at the end")
     p.add_argument("--max-keyframes", type=int, default=25)
     p.add_argument("--eval-workers", type=int, default=0, help="closed-loop worker processes (0: one per core)")
+    p.add_argument("--candidates", type=int, default=1,
+                   help="closed-loop fallback decoding over this many ranked keyframes (1: greedy, as PerAct)")
     p.add_argument("--checkpoint", default="", help="resumable trainer state (written every --checkpoint-every)")
     p.add_argument("--checkpoint-every", type=int, default=500)
     p.add_argument("--resume", action="store_true")
@@ -299,12 +301,12 @@ def main(argv=None) -> int:
 
         module.eval()
         results = evaluate_skills(module, skills, args.episodes, max_keyframes=args.max_keyframes,
-                                  workers=args.eval_workers or os.cpu_count() or 1)
+                                  workers=args.eval_workers or os.cpu_count() or 1, candidates=args.candidates)
         seconds = results.pop("_seconds")
         summary["closed_loop"] = {s: r["success"] for s, r in results.items()}
         summary["closed_loop_detail"] = dict(
             {s: {k: r[k] for k in ("successes", "episodes", "failures", "keyframes_mean", "seconds_per_episode",
-                 "per_episode", "per_episode_reason") if k in r}
+                 "per_episode", "per_episode_reason", "fallbacks") if k in r}
              for s, r in results.items()}, seconds=seconds)
     summary.update(
         steps=cfg.steps, train_seconds=round(train_s, 1), steps_per_s=round(cfg.steps / max(train_s, 1e-9), 3),

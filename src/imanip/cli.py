@@ -227,7 +227,7 @@ def _cmd_eval(args) -> int:
     try:
         results = evaluate_skills(
             module, skills, args.episodes, max_keyframes=args.max_keyframes, video_dir=args.video, progress=progress,
-            workers=args.workers, videos=args.videos,
+            workers=args.workers, videos=args.videos, candidates=args.candidates,
         )
     except SimulatorUnavailable as exc:
         return _fail("eval", exc)
@@ -239,10 +239,12 @@ def _cmd_eval(args) -> int:
     if args.json:
         print(json.dumps(dict(results, seconds=seconds)))
     else:
-        print(f"{'skill':<18} {'success':>8} {'episodes':>9} {'s/episode':>10}  failures")
+        fallbacks = args.candidates > 1
+        print(f"{'skill':<18} {'success':>8} {'episodes':>9} {'s/episode':>10}" + (f" {'fallbacks':>9}" if fallbacks else "")
+              + "  failures")
         for skill, r in results.items():
-            print(f"{skill:<18} {r['success']:>8.2f} {r['episodes']:>9} {r['seconds_per_episode']:>10.2f}  "
-                  f"{r['failures'] or '-'}")
+            print(f"{skill:<18} {r['success']:>8.2f} {r['episodes']:>9} {r['seconds_per_episode']:>10.2f}"
+                  + (f" {r['fallbacks']:>9}" if fallbacks else "") + f"  {r['failures'] or '-'}")
         mean = sum(r["success"] for r in results.values()) / len(results)
         print(f"{'mean':<18} {mean:>8.2f}   ({seconds} s in all)")
     return 0
@@ -392,6 +394,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--videos", type=_count(1), default=None, metavar="N",
                    help="with --video: film only the first N episodes of each skill (default: all)")
     p.add_argument("--workers", type=_count(1), default=None, help="processes for the episodes (default: by core count)")
+    p.add_argument("--candidates", type=_count(1), default=1, metavar="K",
+                   help="fallback decoding: replace a greedy keyframe that is unreachable or repeats the one just "
+                        "reached by the best of the next K-1 ranked alternatives (default 1: greedy only)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("run", help="run a recipe (an experiment composed in Python)")

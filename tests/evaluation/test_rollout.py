@@ -171,3 +171,35 @@ def test_run_episode_hooks_see_every_prediction_and_every_executed_keyframe(simu
     # each prediction comes from the observation before its step: the reset's, then each step's
     assert seen[0][0] is first[0] and all(seen[k][0] is steps[k - 1][1] for k in range(1, n + 1))
     assert steps[-1][1] is td
+
+
+def test_fallback_decoding_replaces_a_repeat_and_an_unreachable_pose(simulator, monkeypatch):
+    from imanip.evaluation import rollout
+
+    def hover(module, obs):
+        return torch.cat([obs["low_dim"][3:6], DOWN_OPEN])
+
+    def lift(obs):
+        return torch.cat([obs["low_dim"][3:6] + torch.tensor([0.0, 0.0, 0.03]), DOWN_OPEN])
+
+    def ranked(module, obs, k, separation=1):
+        # greedy first, as candidate_actions ranks them; the alternative is a real move
+        return torch.stack([rollout.policy_action(module, obs), lift(obs)])
+
+    monkeypatch.setattr(rollout, "candidate_actions", ranked)
+    # hovering repeats the pose just reached: greedy alone ends stuck, the fallback lifts instead
+    stuck = open_drawer_episode(monkeypatch, hover, max_keyframes=4)
+    assert stuck["failures"] == {"stuck": 1} and stuck["fallbacks"] == 0, stuck
+    out = evaluate_skills(make_policy("cpu"), ["open_drawer"], episodes=1, max_keyframes=4, workers=1,
+                          executor_kwargs=dict(planner="screw"), candidates=2)["open_drawer"]
+    assert out["failures"] == {"not solved": 1} and out["per_episode_keyframes"] == [4], out
+    assert out["fallbacks"] >= 2, out
+
+    def away(module, obs):
+        return torch.cat([torch.tensor([2.0, 2.0, 0.3]), DOWN_OPEN])  # far out of the arm's reach
+
+    far = open_drawer_episode(monkeypatch, away, max_keyframes=2)
+    assert far["failures"] == {"unreachable": 1} and far["per_episode_keyframes"] == [1], far
+    out = evaluate_skills(make_policy("cpu"), ["open_drawer"], episodes=1, max_keyframes=2, workers=1,
+                          executor_kwargs=dict(planner="screw"), candidates=3)["open_drawer"]
+    assert out["failures"] == {"not solved": 1} and out["fallbacks"] == 2, out

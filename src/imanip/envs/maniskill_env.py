@@ -331,6 +331,19 @@ class ManiSkillEnv(EnvBase):
         )
         return TensorDict(out, batch_size=())
 
+    def reachable(self, action) -> bool:
+        """Whether a (9,) keyframe action's pose has a collision-free IK solution from here:
+        the check the motion executor makes before moving (keyframe mode only). The
+        scene is not touched; a pose that passes can still fail to be planned."""
+        if self.action_mode != "keyframe":
+            raise ValueError("ManiSkillEnv.reachable: only keyframe actions have a pose to reach")
+        action = _np(action).astype(np.float64).reshape(-1)
+        if action.shape != tuple(self.action_spec.shape) or not np.isfinite(action).all():
+            raise ValueError(f"ManiSkillEnv.reachable: expected a finite action of shape "
+                             f"{tuple(self.action_spec.shape)}, got {action.tolist()}")
+        goal_q, _ = self.executor.inverse_kinematics(action[:3], _safe_quat(action[3:7]))
+        return goal_q is not None
+
     def _set_seed(self, seed: Optional[int]):
         self._seed_rng = np.random.default_rng(seed)
         return seed

@@ -27,11 +27,11 @@ from typing import Callable, Optional, Sequence
 import torch
 from tensordict import TensorDict
 
-from ..data.batches import to_policy_batch
 from ..envs.maniskill_env import ManiSkillEnv
 from ..models.actions import as_env_action, decode_action
 from ..models.factory import build_policy, policy_state
 from ..registry import skills as suite
+from .candidates import candidate_actions, observation_batch
 from .video import RolloutRecorder
 
 EVAL_SEED_BASE = 100_000
@@ -70,12 +70,7 @@ def policy_action(module, obs: TensorDict) -> torch.Tensor:
     """One environment observation (no batch dim) -> a (9,) keyframe action."""
 
     cfg = module.policy.config
-    sample = TensorDict(
-        {"obs": TensorDict({k: obs.get(k) for k in ("rgb", "depth", "intrinsics", "extrinsics", "low_dim")}, [])},
-        [],
-    ).unsqueeze(0)
-    batch = to_policy_batch(sample, cfg.scene_bounds, cfg.voxel_size, [obs.get("instruction")])
-    out = module(batch)
+    out = module(observation_batch(module, obs))
     action = as_env_action(decode_action(out, cfg.scene_bounds, cfg.rotation_resolution))[0]
     if not bool(torch.isfinite(action).all()):
         raise ValueError(f"the policy predicted a non-finite keyframe {action.tolist()}: its weights are corrupted "
@@ -83,27 +78,50 @@ def policy_action(module, obs: TensorDict) -> torch.Tensor:
     return action
 
 
+def dead_end(env: ManiSkillEnv, action: torch.Tensor, history: Sequence[torch.Tensor], reached: bool) -> bool:
+    """Whether a keyframe is one the rollout can see will fail before moving: the arm has no
+    collision-free IK solution for it, or it repeats the keyframe just reached."""
+    if history and reached and same_keyframe(action, history[-1]):
+        return True
+    return not env.reachable(action)
+
+
 def run_episode(module, env: ManiSkillEnv, seed: int, variation: int,
                 on_action: Optional[Callable[[TensorDict, torch.Tensor], None]] = None,
                 on_step: Optional[Callable[[int, TensorDict], None]] = None,
-                first: Optional[Callable[[TensorDict], None]] = None):
+                first: Optional[Callable[[TensorDict], None]] = None,
+                candidates: int = 1, counts: Optional[dict] = None):
     """One closed-loop episode under the stop rules above: ``(success, keyframes, reason,
     final observation)``, ``reason`` "" on success, else ``"stuck"``, ``"looping"``,
     ``"unreachable"`` or ``"not solved"``.
 
-    ``on_action(obs, action)`` sees each prediction with the observation it came from
-    (before the stop rules, so a trace shows the repeat that ended the episode);
+    ``candidates > 1`` (fallback decoding, :mod:`imanip.evaluation.candidates`): when the
+    greedy keyframe is a :func:`dead_end`, the best of the next ``candidates - 1`` ranked
+    alternatives that is not one is executed instead (none left: the greedy one is, and the
+    stop rules decide). ``counts["fallbacks"]`` adds up the keyframes so replaced.
+
+    ``on_action(obs, action)`` sees each executed prediction with the observation it came
+    from (before the stop rules, so a trace shows the repeat that ended the episode);
     ``on_step(n, obs)`` sees the observation after the ``n``-th executed keyframe;
     ``first(obs)`` sees the observation after reset. Tools that explain an episode hook in
     here, so they cannot drift from what :func:`evaluate_skills` scores.
     """
 
+    if candidates < 1:
+        raise ValueError(f"run_episode: candidates must be >= 1, got {candidates}")
     td = env.reset(TensorDict({"seed": torch.tensor(seed), "variation": torch.tensor(variation)}, []))
     if first is not None:
         first(td)
     n, history, circling = 0, [], ""
     while not td["done"].item():
         action = policy_action(module, td)
+        if candidates > 1 and dead_end(env, action, history, bool(td["reached"].item())):
+            for alternative in candidate_actions(module, td, candidates)[1:]:
+                if not dead_end(env, alternative, history, bool(td["reached"].item())):
+                    action = alternative
+                    if counts is not None:
+                        counts["fallbacks"] = counts.get("fallbacks", 0) + 1
+                    break
         if on_action is not None:
             on_action(td, action)
         history.append(action)
@@ -132,9 +150,10 @@ def _episode_env(skill: str, max_keyframes: int, executor_kwargs=None) -> ManiSk
 
 
 def _episode_row(module, env: ManiSkillEnv, skill: str, i: int, seed_base: int, video_dir=None,
-                 max_keyframes: int = 25, video_every: int = 2):
+                 max_keyframes: int = 25, video_every: int = 2, candidates: int = 1):
     """Episode ``i`` of ``skill`` on ``env``: (index, success, keyframes, failure reason,
-    seconds, video path or ""). With ``video_dir`` it is filmed at the control rate."""
+    seconds, video path or "", fallback keyframes). With ``video_dir`` it is filmed at the
+    control rate; ``candidates`` as :func:`run_episode`'s."""
 
     recorder = None
 
@@ -148,18 +167,20 @@ def _episode_row(module, env: ManiSkillEnv, skill: str, i: int, seed_base: int, 
 
     count = suite().skill_class(skill).num_variations()
     t0 = time.perf_counter()
+    counts: dict = {}
     ok, n, reason, _ = run_episode(module, env, seed_base + i, i % count,
-                                   on_step=advance if video_dir else None, first=start if video_dir else None)
+                                   on_step=advance if video_dir else None, first=start if video_dir else None,
+                                   candidates=candidates, counts=counts)
     seconds = round(time.perf_counter() - t0, 3)
     video = ""
     if recorder is not None:
         name = f"{skill}_ep{i:03d}_{'ok' if ok else 'fail'}.mp4"
         video = str(recorder.finish(ok, reason, Path(video_dir) / name))
-    return i, ok, n, reason, seconds, video
+    return i, ok, n, reason, seconds, video, counts.get("fallbacks", 0)
 
 
 def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: int, video_dir=None, progress=None,
-                  executor_kwargs=None, videos: Optional[int] = None, video_every: int = 2):
+                  executor_kwargs=None, videos: Optional[int] = None, video_every: int = 2, candidates: int = 1):
     """Episodes ``indices`` of one skill in this process, rows as :func:`_episode_row`'s;
     episodes with index < ``videos`` (all when None) are filmed into ``video_dir``."""
 
@@ -169,7 +190,7 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
         for i in indices:
             filmed = bool(video_dir) and (videos is None or i < videos)
             out.append(_episode_row(module, env, skill, i, seed_base, video_dir if filmed else None, max_keyframes,
-                                    video_every))
+                                    video_every, candidates))
             if progress is not None:
                 progress(skill, len(out), sum(o[1] for o in out))
     finally:
@@ -183,7 +204,7 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
 _WORKER: dict = {}
 
 
-def _init_worker(policy_state, max_keyframes, executor_kwargs=None):
+def _init_worker(policy_state, max_keyframes, executor_kwargs=None, candidates: int = 1):
     import os
     from multiprocessing.util import Finalize
 
@@ -193,7 +214,7 @@ def _init_worker(policy_state, max_keyframes, executor_kwargs=None):
     # A rebuilt module starts in training mode: without eval() its dropout would make the
     # workers' episodes differ from one process's.
     _WORKER.update(module=build_policy(policy_state).eval(), max_keyframes=max_keyframes,
-                   executor_kwargs=executor_kwargs, skill=None, env=None)
+                   executor_kwargs=executor_kwargs, candidates=candidates, skill=None, env=None)
     # multiprocessing's children leave through os._exit, past atexit; its finalizers run.
     Finalize(None, _close_worker_env, exitpriority=10)
 
@@ -211,7 +232,7 @@ def _worker_episode(skill: str, i: int, seed_base: int):
         _WORKER["env"] = _episode_env(skill, _WORKER["max_keyframes"], _WORKER["executor_kwargs"])
         _WORKER["skill"] = skill
     return skill, _episode_row(_WORKER["module"], _WORKER["env"], skill, i, seed_base,
-                               max_keyframes=_WORKER["max_keyframes"])
+                               max_keyframes=_WORKER["max_keyframes"], candidates=_WORKER["candidates"])
 
 
 def default_workers() -> int:
@@ -233,6 +254,7 @@ def evaluate_skills(
     workers: Optional[int] = None,
     executor_kwargs: Optional[dict] = None,
     videos: Optional[int] = None,
+    candidates: int = 1,
 ) -> dict:
     """Success per skill: ``{skill: {"success": rate, "successes": k, "episodes": n, ...}}``.
 
@@ -245,10 +267,15 @@ def evaluate_skills(
     OMPL's process-wide random stream (mplib 0.1.1 cannot seed it), so episodes that need it
     may plan differently in another process; ``executor_kwargs=dict(planner="screw")``
     makes every move deterministic.
+
+    ``candidates > 1`` turns on fallback decoding (:func:`run_episode`); each skill's
+    ``fallbacks`` counts the keyframes it replaced. 1 scores the greedy policy alone.
     """
 
     if episodes <= 0:
         raise ValueError(f"evaluate: episodes must be positive, got {episodes}")
+    if candidates < 1:
+        raise ValueError(f"evaluate: candidates must be >= 1, got {candidates}")
     for skill in skills:
         suite().skill_class(skill)  # an unknown skill is named before any episode runs
     module.eval()
@@ -258,14 +285,14 @@ def evaluate_skills(
     if workers <= 1 or video_dir:
         for skill in skills:
             per_skill[skill] = _run_episodes(module, skill, range(episodes), max_keyframes, seed_base, video_dir, progress,
-                                             executor_kwargs, videos)
+                                             executor_kwargs, videos, candidates=candidates)
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         # Tasks go out skill by skill, so a worker rebuilds its environment about once per skill.
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(policy_state(module), max_keyframes, executor_kwargs)) as pool:
+                                 initargs=(policy_state(module), max_keyframes, executor_kwargs, candidates)) as pool:
             futures = [pool.submit(_worker_episode, s, i, seed_base) for s in skills for i in range(episodes)]
             for fut in as_completed(futures):
                 skill, row = fut.result()
@@ -276,7 +303,7 @@ def evaluate_skills(
     for skill, rows in per_skill.items():
         rows.sort()
         failures: dict = {}
-        for _, ok, _, reason, _, _ in rows:
+        for _, ok, _, reason, _, _, _ in rows:
             if not ok:
                 failures[reason] = failures.get(reason, 0) + 1
         successes = sum(r[1] for r in rows)
@@ -289,6 +316,7 @@ def evaluate_skills(
             per_episode_keyframes=[int(r[2]) for r in rows],
             per_episode_reason=[r[3] for r in rows],
             videos=[r[5] for r in rows if r[5]],
+            fallbacks=sum(r[6] for r in rows),
         )
     results["_seconds"] = round(time.perf_counter() - t0, 2)
     return results

@@ -78,6 +78,7 @@ def decode_action(
     bounds: BoundsLike,
     resolution: float = DEFAULT_RESOLUTION,
     q_keys: Optional[dict] = None,
+    trans_idx: Optional[Tensor] = None,
 ) -> TensorDict:
     """The policy's logits in ``td`` -> a new TensorDict of greedy keyframe actions.
 
@@ -86,6 +87,7 @@ def decode_action(
     centre, moved by the predicted sub-voxel offset when ``("q", "offset")`` is present),
     ``quaternion`` (B, 4, wxyz), ``gripper_open`` (B,) bool,
     ``ignore_collision`` (B,) bool, plus the argmax ``trans_idx`` and ``rot_idx``.
+    ``trans_idx`` (B, 3) decodes those voxels instead of the argmax (ranked alternatives).
     It writes nothing into ``td`` (a training batch keeps its targets under
     ``"action"``); ``as_env_action`` packs the result for the environment.
     """
@@ -98,12 +100,18 @@ def decode_action(
         # One environment step without a batch dimension.
         present = [offset_key] if offset_key in td.keys(include_nested=True) else []
         single = td.select(*keys.values(), *present).unsqueeze(0)
-        return decode_action(single, bounds, resolution, q_keys)[0]
+        chosen = None if trans_idx is None else trans_idx.reshape(1, 3)
+        return decode_action(single, bounds, resolution, q_keys, chosen)[0]
     trans = td.get(keys["trans"])
     if trans.dim() != 4 or not (trans.shape[1] == trans.shape[2] == trans.shape[3]):
         raise ValueError(f"decode_action: {keys['trans']} must be (B, V, V, V), got {tuple(trans.shape)}")
     b, v = trans.shape[0], trans.shape[1]
-    trans_idx = argmax_voxel(trans)
+    if trans_idx is None:
+        trans_idx = argmax_voxel(trans)
+    elif trans_idx.shape != (b, 3):
+        raise ValueError(f"decode_action: trans_idx must be ({b}, 3), got {tuple(trans_idx.shape)}")
+    else:
+        trans_idx = trans_idx.long().clamp(0, v - 1)
     rot = td.get(keys["rot"])
     if rot.dim() != 3 or rot.shape[:2] != (b, 3):
         raise ValueError(f"decode_action: {keys['rot']} must be ({b}, 3, bins), got {tuple(rot.shape)}")

@@ -315,6 +315,10 @@ def flatten_cloud(points: Tensor, colors: Tensor, mask: Optional[Tensor] = None,
     return points.reshape(b, -1, 3), colors.reshape(b, -1, 3), mask
 
 
+#: where a caller names the voxel whose local features the heads read (see VoxelPolicyModule)
+HEAD_TARGET_KEY = ("head_target", "trans_idx")
+
+
 class VoxelPolicyModule(TensorDictModuleBase):
     """:class:`VoxelPolicy` over TensorDicts.
 
@@ -325,7 +329,11 @@ class VoxelPolicyModule(TensorDictModuleBase):
     * ``("obs", "low_dim")`` (B, proprio_dim);
     * ``"instruction"``: one str per sample (a list, ``NonTensorStack`` or one
       ``NonTensorData`` for the whole batch);
-    * optional ``("obs", "point_mask")`` bool, True for valid points.
+    * optional ``("obs", "point_mask")`` bool, True for valid points;
+    * optional :data:`HEAD_TARGET_KEY` (B, 3) voxel indices: with ``local_features`` the
+      rotation, gripper and collision heads read the features there instead of at the
+      heatmap's argmax, in any mode (ranking alternative keyframes at evaluation). In
+      training mode ``("action", "trans_idx")`` plays that role (teacher forcing).
 
     ``"skill"`` is not read: all learned prompts are used for every sample.
 
@@ -420,9 +428,13 @@ class VoxelPolicyModule(TensorDictModuleBase):
         # Teacher forcing for the local-feature heads: in training they read the features at
         # the demonstrated voxel; in evaluation always at the predicted one.
         target = None
-        if self.training and self.policy.config.local_features and ("action", "trans_idx") in td.keys(True):
-            target = td.get(("action", "trans_idx"))
-            target = target.unsqueeze(0) if unbatched else target
+        if self.policy.config.local_features:
+            if HEAD_TARGET_KEY in td.keys(True):
+                target = td.get(HEAD_TARGET_KEY)
+            elif self.training and ("action", "trans_idx") in td.keys(True):
+                target = td.get(("action", "trans_idx"))
+            if target is not None and unbatched:
+                target = target.unsqueeze(0)
         out = (self._runner or self.policy)(points, colors, low_dim, texts, mask, target)
         for name, key in self.q_keys.items():
             td.set(key, out[name][0] if unbatched else out[name])
