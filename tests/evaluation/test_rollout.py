@@ -203,3 +203,16 @@ def test_fallback_decoding_replaces_a_repeat_and_an_unreachable_pose(simulator, 
     out = evaluate_skills(make_policy("cpu"), ["open_drawer"], episodes=1, max_keyframes=2, workers=1,
                           executor_kwargs=dict(planner="screw"), candidates=3)["open_drawer"]
     assert out["failures"] == {"not solved": 1} and out["fallbacks"] == 2, out
+
+
+def test_default_workers_add_a_second_process_on_two_cores_only_for_many_episodes(monkeypatch):
+    import os
+
+    from imanip.evaluation.rollout import TWO_WORKERS_FROM, default_workers
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    assert default_workers(TWO_WORKERS_FROM - 1) == 1 and default_workers(TWO_WORKERS_FROM) == 2
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    assert default_workers(1000) == 1
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    assert default_workers(1) == 4

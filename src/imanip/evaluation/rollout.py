@@ -235,12 +235,23 @@ def _worker_episode(skill: str, i: int, seed_base: int):
                                max_keyframes=_WORKER["max_keyframes"], candidates=_WORKER["candidates"])
 
 
-def default_workers() -> int:
+#: below four cores, episodes from which a second worker process pays for its start (its
+#: own policy load and first render, ~54 s in all on two cores, against ~5.8 s an episode)
+TWO_WORKERS_FROM = 24
+
+
+def default_workers(episodes: int = 0) -> int:
+    """Worker processes for ``episodes`` closed-loop episodes on this machine."""
     import os
 
+    cores = os.cpu_count() or 1
     # Rendering and physics are single-threaded; one process per pair of cores keeps the
-    # policy's forward pass its threads. Below four cores one process is faster.
-    return max(1, (os.cpu_count() or 1) // 2) if (os.cpu_count() or 1) >= 4 else 1
+    # policy's forward pass its threads. On two or three cores a second process only pays
+    # once the episodes outweigh its start (16 episodes: 93 s alone, 100 s with two;
+    # 125 episodes: 413 s with two, ~700 s alone).
+    if cores >= 4:
+        return cores // 2
+    return 2 if cores >= 2 and episodes >= TWO_WORKERS_FROM else 1
 
 
 def evaluate_skills(
@@ -279,7 +290,7 @@ def evaluate_skills(
     for skill in skills:
         suite().skill_class(skill)  # an unknown skill is named before any episode runs
     module.eval()
-    workers = default_workers() if workers is None else int(workers)
+    workers = default_workers(episodes * len(skills)) if workers is None else int(workers)
     t0 = time.perf_counter()
     per_skill: dict = {s: [] for s in skills}
     if workers <= 1 or video_dir:
