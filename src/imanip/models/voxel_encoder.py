@@ -7,6 +7,8 @@ from typing import Optional, Sequence
 import torch
 from torch import Tensor, nn
 
+from .conv import Conv3d
+
 # PerAct's convolutions use leaky ReLU and no normalisation. Without it the stacks here
 # learned translation about four times slower (benchmarks/learning.py, docs/results.md),
 # so GroupNorm is the default: it keeps no running statistics, so a frozen encoder
@@ -40,7 +42,7 @@ class GroupNorm3d(nn.GroupNorm):
 def conv3d_block(cin: int, cout: int, kernel: int = 3, stride: int = 1, norm: Optional[str] = None) -> nn.Sequential:
     if norm not in CONV_NORMS:
         raise ValueError(f"conv3d_block: norm must be one of {CONV_NORMS}, got {norm!r}")
-    layers = [nn.Conv3d(cin, cout, kernel, stride=stride, padding=kernel // 2)]
+    layers = [Conv3d(cin, cout, kernel, stride=stride, padding=kernel // 2)]
     if norm == "group":
         layers.append(GroupNorm3d(group_count(cout), cout))
     layers.append(nn.LeakyReLU(_SLOPE, inplace=True))

@@ -1,0 +1,47 @@
+"""imanip.models.conv.Conv3d computes what nn.Conv3d computes, through oneDNN when it can."""
+
+import pytest
+import torch
+from torch import nn
+
+from imanip.models.conv import Conv3d
+
+pytestmark = pytest.mark.skipif(not torch.backends.mkldnn.is_available(), reason="no oneDNN in this torch build")
+
+
+@pytest.mark.parametrize("batch,stride,channels_last", [(1, 1, False), (1, 1, True), (1, 2, True), (3, 1, False)])
+def test_outputs_and_gradients_match_nn_conv3d(batch, stride, channels_last):
+    torch.manual_seed(0)
+    ours = Conv3d(10, 16, 3, stride=stride, padding=1)
+    ref = nn.Conv3d(10, 16, 3, stride=stride, padding=1)
+    ref.load_state_dict(ours.state_dict())
+    x = torch.randn(batch, 10, 9, 9, 9)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last_3d)
+    xa, xb = x.clone().requires_grad_(), x.clone().requires_grad_()
+    ya, yb = ours(xa), ref(xb)
+    assert ya.shape == yb.shape and torch.allclose(ya, yb, atol=1e-5)
+    ya.square().sum().backward()
+    yb.square().sum().backward()
+    assert torch.allclose(xa.grad, xb.grad, atol=1e-4)
+    assert torch.allclose(ours.weight.grad, ref.weight.grad, rtol=1e-4, atol=1e-3)
+
+
+def test_one_sample_takes_onednn_and_autocast_keeps_its_cast():
+    from torch.profiler import ProfilerActivity, profile
+
+    conv = Conv3d(10, 16, 3, padding=1)
+    x = torch.randn(1, 10, 8, 8, 8)
+    with torch.no_grad(), profile(activities=[ProfilerActivity.CPU]) as prof:
+        conv(x)
+    names = {e.key for e in prof.key_averages()}
+    # PyTorch's own rule would send this one sample with 10 channels to its native kernel
+    assert "aten::mkldnn_convolution" in names and "aten::slow_conv3d_forward" not in names
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        assert conv(x).dtype == torch.bfloat16
+
+
+def test_a_pointwise_kernel_keeps_pytorchs_choice():
+    conv = Conv3d(4, 2, 1)
+    x = torch.randn(1, 4, 5, 5, 5)
+    assert torch.allclose(conv(x), nn.functional.conv3d(x, conv.weight, conv.bias))
