@@ -216,3 +216,26 @@ def test_default_workers_add_a_second_process_on_two_cores_only_for_many_episode
     assert default_workers(1000) == 1
     monkeypatch.setattr(os, "cpu_count", lambda: 8)
     assert default_workers(1) == 4
+
+
+def test_dead_ends_are_repeats_of_the_reached_keyframe_cycles_and_unreachable_poses():
+    from imanip.evaluation.rollout import dead_end
+
+    class Env:
+        ok = True
+
+        def reachable(self, action):
+            return self.ok
+
+    def pose(x):
+        return torch.cat([torch.tensor([x, 0.0, 0.2]), DOWN_OPEN])
+
+    a, b, c = pose(0.0), pose(0.1), pose(0.2)
+    env = Env()
+    assert dead_end(env, a, [a], reached=True)
+    assert not dead_end(env, a, [a], reached=False), "a move that fell short may be tried again"
+    assert dead_end(env, a, [a, b, a, b], reached=True), "A B A B A is a cycle"
+    assert not dead_end(env, c, [a, b, a, b], reached=True)
+    assert not dead_end(env, b, [], reached=True)
+    env.ok = False
+    assert dead_end(env, b, [], reached=True)

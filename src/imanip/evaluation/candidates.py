@@ -3,8 +3,9 @@
 A keyframe policy is scored on its greedy keyframe: the translation heatmap's argmax,
 with the rotation and flags the heads predict there (PerAct's decoding). Some greedy
 keyframes are dead ends that a rollout can see before the arm moves: the arm cannot
-reach the pose, or the pose is the one the robot has just reached, so the scene would not
-change and the episode would end stuck. :func:`candidate_actions` ranks the alternatives
+reach the pose; the pose is the one the robot has just reached, so the scene would not
+change and the episode would end stuck; or it closes a cycle of two or three keyframes
+that the stop rules end as looping (:func:`imanip.evaluation.rollout.dead_end`). :func:`candidate_actions` ranks the alternatives
 the same forward pass already scores, so that a rollout (``evaluate_skills(...,
 candidates=k)``) can take the best one that is not a dead end instead of ending there.
 

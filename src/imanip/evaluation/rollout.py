@@ -79,9 +79,12 @@ def policy_action(module, obs: TensorDict) -> torch.Tensor:
 
 
 def dead_end(env: ManiSkillEnv, action: torch.Tensor, history: Sequence[torch.Tensor], reached: bool) -> bool:
-    """Whether a keyframe is one the rollout can see will fail before moving: the arm has no
-    collision-free IK solution for it, or it repeats the keyframe just reached."""
+    """Whether a keyframe is one the rollout can see will fail before moving: it repeats the
+    keyframe just reached, it would end the episode under the stop rules (stuck, or closing
+    a cycle), or the arm has no collision-free IK solution for it."""
     if history and reached and same_keyframe(action, history[-1]):
+        return True
+    if repeating([*history, action]):
         return True
     return not env.reachable(action)
 
@@ -96,7 +99,8 @@ def run_episode(module, env: ManiSkillEnv, seed: int, variation: int,
     ``"unreachable"`` or ``"not solved"``.
 
     ``candidates > 1`` (fallback decoding, :mod:`imanip.evaluation.candidates`): when the
-    greedy keyframe is a :func:`dead_end`, the best of the next ``candidates - 1`` ranked
+    greedy keyframe is a :func:`dead_end` (a repeat of the keyframe just reached, the end of
+    a cycle, or unreachable), the best of the next ``candidates - 1`` ranked
     alternatives that is not one is executed instead (none left: the greedy one is, and the
     stop rules decide). ``counts["fallbacks"]`` adds up the keyframes so replaced.
 
