@@ -81,7 +81,7 @@ def policy_digest(module) -> str:
     return h.hexdigest()
 
 
-def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: int = 0):
+def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: int = 0, candidates: int = 1):
     """Closed-loop success per skill. Results are remembered per (policy digest, skill): methods
     that start from the same base policy evaluate its stage once (the seeds are fixed, so a
     second evaluation would repeat the first exactly).
@@ -111,6 +111,7 @@ def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: 
 
         try:
             res = evaluate_skills(module, todo, episodes, max_keyframes=max_keyframes, progress=progress, workers=workers,
+                                  candidates=candidates,
                                   video_dir=str(Path(out) / "videos" / f"stage_{stage}") if filming else None,
                                   videos=int(videos) if filming else None)
         finally:
@@ -204,7 +205,7 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
         datasets = prepare_datasets(scenario.skills, cfg.demos, cfg.data_dir,
                                     variations_per_scene=cfg.variations_per_scene)
     main = dist_utils.is_main()
-    evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos)
+    evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates)
     docs = []
     for method in methods:
         for seed in cfg.seeds:

@@ -47,6 +47,9 @@ class ExperimentConfig:
     augment: bool = True
     episodes: int = 25
     max_keyframes: int = 25
+    #: closed-loop fallback decoding over this many ranked keyframes (1: greedy, as PerAct;
+    #: imanip.evaluation.candidates)
+    candidates: int = 1
     policy: str = "cpu"
     #: a policy.pt trained on the base skills (`imanip train`): every method starts from it,
     #: and base_steps=0 skips base training (the methods then differ only from stage 1 on)
@@ -88,7 +91,7 @@ class ExperimentConfig:
         if self.freeze is not None:
             freeze_groups(self.freeze if "," not in self.freeze else tuple(self.freeze.split(",")))
         for key, low in (("demos", 1), ("variations_per_scene", 1), ("steps", 0), ("base_steps", 0), ("batch_size", 1), ("warmup_steps", 0),
-                         ("episodes", 1), ("max_keyframes", 1), ("videos", 0)):
+                         ("episodes", 1), ("max_keyframes", 1), ("videos", 0), ("candidates", 1)):
             if int(getattr(self, key)) < low:
                 raise ValueError(f"{key} must be >= {low}, got {getattr(self, key)}")
         if not self.lr > 0:
