@@ -395,8 +395,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --video: film only the first N episodes of each skill (default: all)")
     p.add_argument("--workers", type=_count(1), default=None, help="processes for the episodes (default: by core count)")
     p.add_argument("--candidates", type=_count(1), default=1, metavar="K",
-                   help="fallback decoding: replace a greedy keyframe that is unreachable or repeats the one just "
-                        "reached by the best of the next K-1 ranked alternatives (default 1: greedy only)")
+                   help="fallback decoding: replace a greedy keyframe that is unreachable, repeats the one just "
+                        "reached or closes a cycle by the best of the next K-1 ranked alternatives "
+                        "(default 1: greedy only)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("run", help="run a recipe (an experiment composed in Python)")

@@ -56,9 +56,10 @@ def _observation(cfg):
     return obs
 
 
-def test_the_first_candidate_is_the_greedy_keyframe_and_the_rest_are_other_places():
+@pytest.mark.parametrize("local_features", [True, False])
+def test_the_first_candidate_is_the_greedy_keyframe_and_the_rest_are_other_places(local_features):
     torch.manual_seed(0)
-    cfg = tiny_config(local_features=True)
+    cfg = tiny_config(local_features=local_features)
     module = VoxelPolicyModule(VoxelPolicy(cfg)).eval()
     obs = _observation(cfg)
     greedy = policy_action(module, obs)

@@ -5,9 +5,10 @@ with the rotation and flags the heads predict there (PerAct's decoding). Some gr
 keyframes are dead ends that a rollout can see before the arm moves: the arm cannot
 reach the pose; the pose is the one the robot has just reached, so the scene would not
 change and the episode would end stuck; or it closes a cycle of two or three keyframes
-that the stop rules end as looping (:func:`imanip.evaluation.rollout.dead_end`). :func:`candidate_actions` ranks the alternatives
-the same forward pass already scores, so that a rollout (``evaluate_skills(...,
-candidates=k)``) can take the best one that is not a dead end instead of ending there.
+that the stop rules end as looping (:func:`imanip.evaluation.rollout.dead_end`).
+:func:`candidate_actions` ranks the alternatives the same forward pass already scores, so
+that a rollout (``evaluate_skills(..., candidates=k)``) can take the best one that is not a
+dead end instead of ending there.
 
 Alternatives are the next-highest voxels of the heatmap after non-maximum suppression:
 every voxel within ``separation`` voxels (Chebyshev) of a higher-ranked one is skipped,
@@ -70,7 +71,7 @@ def candidate_actions(module, obs: TensorDict, k: int, separation: int = 1) -> T
         batch.set(HEAD_TARGET_KEY, voxels)
         out = module(batch)
     else:
-        out = out.select(*[key for key in out.keys(True, True) if isinstance(key, tuple) and key[0] == "q"]).expand(n)
+        out = out.select("q").expand(n)
     actions = as_env_action(decode_action(out, cfg.scene_bounds, cfg.rotation_resolution, trans_idx=voxels))
     if not bool(torch.isfinite(actions).all()):
         raise ValueError("candidate_actions: the policy predicted non-finite keyframes: its weights are corrupted "

@@ -119,9 +119,10 @@ def run_episode(module, env: ManiSkillEnv, seed: int, variation: int,
     n, history, circling = 0, [], ""
     while not td["done"].item():
         action = policy_action(module, td)
-        if candidates > 1 and dead_end(env, action, history, bool(td["reached"].item())):
+        reached = bool(td["reached"].item())
+        if candidates > 1 and dead_end(env, action, history, reached):
             for alternative in candidate_actions(module, td, candidates)[1:]:
-                if not dead_end(env, alternative, history, bool(td["reached"].item())):
+                if not dead_end(env, alternative, history, reached):
                     action = alternative
                     if counts is not None:
                         counts["fallbacks"] = counts.get("fallbacks", 0) + 1
