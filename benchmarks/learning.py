@@ -87,11 +87,18 @@ def load_sets(args):
         skills = [s.strip() for s in args.skills.split(",") if s.strip()]
         if not skills:
             raise SystemExit("learning.py: give --skills or --data")
+        recovery = None
+        if args.recovery:
+            from imanip.data.recovery import RecoveryConfig
+
+            recovery = RecoveryConfig(per_keyframe=args.recovery)
         recorded = prepare_datasets(skills, args.record_demos, args.data_dir, seed=0,
-                                    variations_per_scene=args.variations_per_scene)
+                                    variations_per_scene=args.variations_per_scene, recovery=recovery)
         train = [recorded[s] for s in skills]
     if args.demos:
         train = [d.first_episodes(args.demos) for d in train]
+    if args.drop_recovery:
+        train = [d.without_recovery() for d in train]
     held = []
     if args.heldout_demos:
         skills = [d.skill for d in train]
@@ -155,6 +162,9 @@ def main(argv=None) -> int:
     p.add_argument("--demos", type=int, default=0, help="train on the first N demos of each skill (0: all)")
     p.add_argument("--variations-per-scene", type=int, default=1,
                    help="record each training scene in this many variations (same layout, other instruction)")
+    p.add_argument("--recovery", type=int, default=0,
+                   help="record with this many recovery detours per keyframe (imanip.data.recovery; 0: none)")
+    p.add_argument("--drop-recovery", action="store_true", help="train without the datasets' recovery samples")
     p.add_argument("--heldout-demos", type=int, default=0)
     p.add_argument("--heldout-seed", type=int, default=5000)
     p.add_argument("--steps", type=int, default=1000)

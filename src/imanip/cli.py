@@ -108,7 +108,7 @@ def _cmd_record(args) -> int:
         samples, meta, stats = record_skill(
             args.skill, args.episodes, seed=args.seed, augment_every=args.augment_every, progress=progress,
             keyframes=args.keyframes, workers=args.workers, trajectories=bool(args.trajectory),
-            variations_per_scene=args.variations_per_scene,
+            variations_per_scene=args.variations_per_scene, recovery=_recovery_config(args.recovery),
         )
     except SimulatorUnavailable as exc:
         return _fail("record", exc)
@@ -126,6 +126,14 @@ def _cmd_record(args) -> int:
                                                    overwrite=args.overwrite))
     print(json.dumps(out))
     return 0
+
+
+def _recovery_config(per_keyframe: int):
+    if not per_keyframe:
+        return None
+    from .data.recovery import RecoveryConfig
+
+    return RecoveryConfig(per_keyframe=per_keyframe)
 
 
 def _check_trajectory_target(path: str, overwrite: bool) -> None:
@@ -347,6 +355,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_count(1), default=1, help="processes attempting seeds side by side (same demos)")
     p.add_argument("--variations-per-scene", type=_count(1), default=1,
                    help="record each scene in this many variations (the seed's own and the next ones)")
+    p.add_argument("--recovery", type=_count(0), default=0, metavar="N",
+                   help="also store N recovery states per keyframe: the tool 3-6 cm off the keyframe, labelled "
+                        "with it (DART-style; 0: none)")
     p.add_argument("--trajectory", default=None, metavar="FILE.h5",
                    help="also write the demos in ManiSkill's trajectory format (FILE.h5 + FILE.json)")
     p.set_defaults(func=_cmd_record)

@@ -35,17 +35,19 @@ def log(msg: str) -> None:
 
 
 def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, keyframes: str = "waypoints",
-                     variations_per_scene: int = 1) -> dict:
+                     variations_per_scene: int = 1, recovery=None) -> dict:
     """Record ``demos`` demos per skill once; later calls load them from ``data_dir``.
-    ``variations_per_scene`` > 1 records each scene in that many variations
-    (:func:`~imanip.data.recording.record_skill`), in a folder of its own."""
+    ``variations_per_scene`` > 1 records each scene in that many variations, ``recovery``
+    (a :class:`~imanip.data.recovery.RecoveryConfig`) adds recovery samples
+    (:func:`~imanip.data.recording.record_skill`); each in a folder of its own."""
 
     out = {}
     for skill in skills:
         # Datasets from before keyframe sources existed were labelled by the heuristic.
         suffix = "" if keyframes == "waypoints" else f"_{keyframes}"
         paired = "" if variations_per_scene == 1 else f"_{variations_per_scene}perscene"
-        path = Path(data_dir) / f"{skill}_{demos}demos{paired}_seed{seed}{suffix}"
+        detours = "" if recovery is None else f"_recovery{recovery.per_keyframe}"
+        path = Path(data_dir) / f"{skill}_{demos}demos{paired}{detours}_seed{seed}{suffix}"
         if (path / "meta.json").is_file():
             if (path / LEGACY_BUFFER).is_dir():
                 # Our own cache in the pickled layout older versions wrote: record it anew.
@@ -60,7 +62,7 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, ke
                     "re-recording")
         log(f"recording {demos} demos of {skill} -> {path}")
         samples, meta, stats = record_skill(skill, demos, seed=seed, keyframes=keyframes,
-                                            variations_per_scene=variations_per_scene)
+                                            variations_per_scene=variations_per_scene, recovery=recovery)
         KeyframeDataset(samples, meta).save(path, overwrite=True)
         log(f"  {json.dumps(stats.summary())}")
         out[skill] = KeyframeDataset.load(path)

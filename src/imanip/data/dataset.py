@@ -26,6 +26,7 @@ from tensordict import TensorDict
 
 from ..files import DataFileError, atomic_folder, atomic_write_json, claim_output, read_json
 from .columns import in_memory, read_columns, write_columns
+from .recovery import RECOVERY_KEY
 from ..doctor import PACKAGES, package_version
 
 META = "meta.json"
@@ -65,6 +66,9 @@ class KeyframeDataset:
             raise ValueError(f"KeyframeDataset: samples lack keys {missing}")
         if "instructions" not in meta or "skill" not in meta:
             raise ValueError("KeyframeDataset: meta needs 'skill' and 'instructions'")
+        if RECOVERY_KEY not in data.keys():
+            # Recorded before recovery samples existed: every row is a demo's own.
+            data.set(RECOVERY_KEY, torch.zeros(data.shape[0], dtype=torch.bool))
         self.data = data
         self.meta = meta
 
@@ -146,6 +150,11 @@ class KeyframeDataset:
         if count > have:
             raise ValueError(f"{self.skill}: asked for {count} episodes, the dataset holds {have}")
         return self.take(self.data.get("episode").reshape(-1) < count, episodes=count)
+
+    def without_recovery(self) -> "KeyframeDataset":
+        """The demos' own samples only (:mod:`imanip.data.recovery`), in memory."""
+        keep = ~self.data.get(RECOVERY_KEY).reshape(-1).bool()
+        return self if bool(keep.all()) else self.take(keep, recovery=None)
 
     def episodes(self) -> int:
         return int(self.meta.get("episodes", int(self.data["episode"].max()) + 1))

@@ -24,6 +24,7 @@ from ..models.voxelizer import point_to_voxel_index
 from ..observation import low_dim_vector, timestep_feature
 from ..registry import skills
 from .keyframes import discover_keyframes, merge_static_keyframes
+from .recovery import RECOVERY_KEY, RecoveryConfig, detours
 from .maniskill_format import env_info, episode_record
 from .trajectory import DenseTrajectory
 
@@ -39,6 +40,8 @@ class RecordStats:
     waypoint_agreement: list = field(default_factory=list)
     #: the successful demos' dense trajectories (``record_skill(trajectories=True)``)
     trajectories: list = field(default_factory=list, repr=False)
+    #: recovery detours by outcome ("ok", "moved scene", ...), with ``recovery``
+    detours: dict = field(default_factory=dict)
     #: ManiSkill's ``env_info`` of the task (with ``trajectories``)
     env_info: dict = field(default_factory=dict, repr=False)
 
@@ -50,6 +53,7 @@ class RecordStats:
             keyframes_mean=float(np.mean(self.keyframes)) if self.keyframes else 0.0,
             seconds=round(self.seconds, 2),
             failed_seeds=self.failures,
+            **({"detours": dict(self.detours)} if self.detours else {}),
         )
 
 
@@ -149,59 +153,82 @@ def sample_frames(keyframes: list[int], augment_every: int) -> list[tuple[int, i
     return pairs
 
 
+def _sample_row(cam: dict, low_dim, target, bounds, voxel_size: int, episode: int, keyframe: int, frame: int,
+                is_keyframe_obs: bool, variation: int, recovery: bool) -> TensorDict:
+    position, quaternion, grip, ignore = target
+    pos = torch.as_tensor(position, dtype=torch.float32)
+    quat = torch.as_tensor(quaternion, dtype=torch.float32)
+    return TensorDict(
+        {
+            "obs": TensorDict(
+                {
+                    "rgb": cam["rgb"],
+                    "depth": cam["depth"],
+                    "intrinsics": cam["intrinsics"],
+                    "extrinsics": cam["extrinsics"],
+                    "low_dim": low_dim,
+                },
+                [],
+            ),
+            "action": TensorDict(
+                {
+                    "position": pos,
+                    "quaternion": quat,
+                    "trans_idx": point_to_voxel_index(pos[None], bounds, voxel_size)[0].long(),
+                    "rot_idx": quaternion_to_bins(quat[None])[0].long(),
+                    "grip": torch.tensor(int(grip), dtype=torch.long),
+                    "collision": torch.tensor(int(ignore), dtype=torch.long),
+                },
+                [],
+            ),
+            "episode": torch.tensor(episode, dtype=torch.long),
+            "keyframe_idx": torch.tensor(keyframe, dtype=torch.long),
+            "frame": torch.tensor(frame, dtype=torch.long),
+            "is_keyframe_obs": torch.tensor(bool(is_keyframe_obs)),
+            "variation": torch.tensor(int(variation), dtype=torch.long),
+            RECOVERY_KEY: torch.tensor(bool(recovery)),
+        },
+        [],
+    )
+
+
 def build_samples(env, traj: DenseTrajectory, keyframes: list[int], targets: list, episode: int, augment_every: int,
-                  bounds, voxel_size: int, max_keyframes: int) -> TensorDict:
+                  bounds, voxel_size: int, max_keyframes: int, recovery: Optional[RecoveryConfig] = None,
+                  rng: Optional[np.random.Generator] = None, detour_log: Optional[list] = None) -> TensorDict:
+    """The demo's samples; with ``recovery`` its recovery samples after them (each detour's
+    status appended to ``detour_log``)."""
     a = traj.arrays()
     base = env.base
+    variation = int(base.variation)
     rows = []
     for frame, j in sample_frames(keyframes, augment_every):
-        position, quaternion, grip, ignore = targets[j]
         base.set_state(traj.sim_state[frame][None])
         cam = env.render_camera()
         qpos = a["qpos"][frame]
         # The observation at `frame` has seen j keyframes pass, as the env's timestep counts them.
         low_dim = low_dim_vector(bool(a["gripper_open"][frame]), qpos[-2:], a["tcp_position"][frame],
                                  timestep_feature(j, max_keyframes))
-        pos = torch.as_tensor(position, dtype=torch.float32)
-        quat = torch.as_tensor(quaternion, dtype=torch.float32)
-        rows.append(
-            TensorDict(
-                {
-                    "obs": TensorDict(
-                        {
-                            "rgb": cam["rgb"],
-                            "depth": cam["depth"],
-                            "intrinsics": cam["intrinsics"],
-                            "extrinsics": cam["extrinsics"],
-                            "low_dim": low_dim,
-                        },
-                        [],
-                    ),
-                    "action": TensorDict(
-                        {
-                            "position": pos,
-                            "quaternion": quat,
-                            "trans_idx": point_to_voxel_index(pos[None], bounds, voxel_size)[0].long(),
-                            "rot_idx": quaternion_to_bins(quat[None])[0].long(),
-                            "grip": torch.tensor(int(grip), dtype=torch.long),
-                            "collision": torch.tensor(int(ignore), dtype=torch.long),
-                        },
-                        [],
-                    ),
-                    "episode": torch.tensor(episode, dtype=torch.long),
-                    "keyframe_idx": torch.tensor(j, dtype=torch.long),
-                    "frame": torch.tensor(frame, dtype=torch.long),
-                    "is_keyframe_obs": torch.tensor(frame == 0 or frame in keyframes),
-                    "variation": torch.tensor(int(base.variation), dtype=torch.long),
-                },
-                [],
-            )
-        )
+        rows.append(_sample_row(cam, low_dim, targets[j], bounds, voxel_size, episode, j, frame,
+                                frame == 0 or frame in keyframes, variation, False))
+    if recovery is not None:
+        starts = [0] + list(keyframes[:-1])
+        for d in detours(env, traj, keyframes, targets, recovery, rng or np.random.default_rng(recovery.seed)):
+            if detour_log is not None:
+                detour_log.append(d.status)
+            if d.status != "ok":
+                continue
+            base.set_state(d.sim_state[None])
+            cam = env.render_camera()
+            # A rollout that has just executed (a miss of) keyframe j counts j + 1 keyframes.
+            low_dim = low_dim_vector(d.gripper_open, d.qpos[-2:], d.tcp_position,
+                                     timestep_feature(d.keyframe + 1, max_keyframes))
+            rows.append(_sample_row(cam, low_dim, targets[d.keyframe], bounds, voxel_size, episode, d.keyframe,
+                                    starts[d.keyframe], False, variation, True))
     return torch.stack(rows)
 
 
 def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_size: int, dense: bool = False,
-             variation: Optional[int] = None) -> dict:
+             variation: Optional[int] = None, recovery: Optional[RecoveryConfig] = None) -> dict:
     """One expert episode on ``seed`` (in ``variation``, else the one the seed draws); its
     samples (episode index 0, renumbered later) if it succeeded, and with ``dense`` its
     trajectory in ManiSkill's terms."""
@@ -210,24 +237,27 @@ def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_s
     if not ok:
         return dict(seed=seed, variation=used, ok=False, reason=reason)
     keys, targets = keyframe_targets(traj, keyframes, env.executor.n_arm)
-    td = build_samples(env, traj, keys, targets, 0, augment_every, bounds, voxel_size, env.max_keyframes)
+    # One offset stream per demo, whichever worker records it.
+    rng = None if recovery is None else np.random.default_rng([recovery.seed, seed, used])
+    td = build_samples(env, traj, keys, targets, 0, augment_every, bounds, voxel_size, env.max_keyframes,
+                       recovery=recovery, rng=rng, detour_log=(log := []))
     out = dict(seed=seed, variation=used, ok=True, samples=td, instruction=env.base.instruction, keyframes=keys,
-               agreement=_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends))
+               agreement=_agreement(keyframes_of(traj, env.executor.n_arm), traj.waypoint_ends), detours=log)
     if dense:
         out["trajectory"] = episode_record(traj, seed, used, env.base.control_mode, keys, targets)
     return out
 
 
 def _attempt_scene(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_size: int, dense: bool = False,
-                   per_scene: int = 1) -> list[dict]:
+                   per_scene: int = 1, recovery: Optional[RecoveryConfig] = None) -> list[dict]:
     """The scene of ``seed`` in the variation it draws and, with ``per_scene`` > 1, in the
     next ``per_scene - 1`` variations too (the layout is the seed's in every one)."""
-    first = _attempt(env, seed, keyframes, augment_every, bounds, voxel_size, dense)
+    first = _attempt(env, seed, keyframes, augment_every, bounds, voxel_size, dense, recovery=recovery)
     count = type(env.base).num_variations()
     out = [first]
     for j in range(1, min(per_scene, count)):
         out.append(_attempt(env, seed, keyframes, augment_every, bounds, voxel_size, dense,
-                            variation=(first["variation"] + j) % count))
+                            variation=(first["variation"] + j) % count, recovery=recovery))
     return out
 
 
@@ -236,14 +266,14 @@ def _make_env(env_id: str, env_kwargs: Optional[dict]):
 
 
 def _record_block(env_id, seeds, keyframes, augment_every, voxel_size, env_kwargs, dense=False,
-                  per_scene=1) -> list[dict]:
+                  per_scene=1, recovery=None) -> list[dict]:
     """A worker process: attempts on consecutive seeds with its own environment."""
     torch.set_num_threads(1)
     env = _make_env(env_id, env_kwargs)
     try:
         return [r for s in seeds
                 for r in _attempt_scene(env, s, keyframes, augment_every, env.bounds.as_tuple(), voxel_size, dense,
-                                        per_scene)]
+                                        per_scene, recovery)]
     finally:
         env.close()
 
@@ -261,6 +291,7 @@ def record_skill(
     workers: int = 1,
     trajectories: bool = False,
     variations_per_scene: int = 1,
+    recovery: Optional[RecoveryConfig] = None,
 ):
     """Record ``episodes`` successful demos; returns (samples TensorDict, meta, stats).
 
@@ -277,6 +308,10 @@ def record_skill(
     The demos are those of the first ``episodes`` seeds from ``seed`` on whose expert run
     succeeds, whatever ``workers`` is: with several workers, processes attempt blocks of
     consecutive seeds side by side and the results are taken in seed order.
+
+    With ``recovery`` each demo also gets recovery samples (:mod:`imanip.data.recovery`):
+    states a few centimetres off each keyframe, labelled with that keyframe, marked by the
+    ``recovery`` column; ``meta["recovery"]`` holds the configuration and the counts.
     """
 
     if episodes <= 0:
@@ -307,11 +342,12 @@ def record_skill(
     def attempts(block):
         if pool is None:
             for s in block:  # one at a time, so progress moves with every demo
-                yield from _attempt_scene(env, s, keyframes, augment_every, bounds, voxel_size, trajectories, per_scene)
+                yield from _attempt_scene(env, s, keyframes, augment_every, bounds, voxel_size, trajectories, per_scene,
+                                          recovery)
             return
         parts = [block[w::workers] for w in range(workers)]
         futures = [pool.submit(_record_block, env_id, part, keyframes, augment_every, voxel_size, env_kwargs,
-                               trajectories, per_scene)
+                               trajectories, per_scene, recovery)
                    for part in parts if part]
         # sorted() is stable: a scene's variations keep their order
         yield from sorted((r for f in futures for r in f.result()), key=lambda r: r["seed"])
@@ -335,6 +371,8 @@ def record_skill(
                     episode_keyframes.append(r["keyframes"])
                     stats.keyframes.append(len(r["keyframes"]))
                     stats.waypoint_agreement.append(r["agreement"])
+                    for status in r["detours"]:
+                        stats.detours[status] = stats.detours.get(status, 0) + 1
                     if trajectories:
                         stats.trajectories.append(r["trajectory"])
                     stats.succeeded += 1
@@ -375,6 +413,8 @@ def record_skill(
         failed_seeds={str(k): v for k, v in stats.failures.items()},
         waypoint_agreement=float(np.mean(stats.waypoint_agreement)),
         max_keyframes=env.max_keyframes,
+        recovery=None if recovery is None else dict(recovery.as_meta(), samples=int(samples[RECOVERY_KEY].sum()),
+                                                    detours=dict(stats.detours)),
     )
     env.close()
     return samples, meta, stats

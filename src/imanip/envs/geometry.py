@@ -54,14 +54,18 @@ def quat_yaw(q) -> float:
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
-def quat_rotate(q, v) -> np.ndarray:
-    """Rotate the vector ``v`` by the wxyz quaternion ``q``."""
+def quat_to_matrix(q) -> np.ndarray:
+    """The 3x3 rotation matrix of a wxyz quaternion."""
     w, x, y, z = np.asarray(q, dtype=np.float64)
-    r = np.array(
+    return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
             [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ]
     )
-    return r @ np.asarray(v, dtype=np.float64)
+
+
+def quat_rotate(q, v) -> np.ndarray:
+    """Rotate the vector ``v`` by the wxyz quaternion ``q``."""
+    return quat_to_matrix(q) @ np.asarray(v, dtype=np.float64)
