@@ -79,6 +79,7 @@ def policy_overrides(pairs) -> dict:
 
 def load_sets(args):
     from imanip.data.dataset import KeyframeDataset
+    from imanip.data.recovery import recovery_config
     from imanip.experiment import prepare_datasets
 
     if args.data:
@@ -87,13 +88,9 @@ def load_sets(args):
         skills = [s.strip() for s in args.skills.split(",") if s.strip()]
         if not skills:
             raise SystemExit("learning.py: give --skills or --data")
-        recovery = None
-        if args.recovery:
-            from imanip.data.recovery import RecoveryConfig
-
-            recovery = RecoveryConfig(per_keyframe=args.recovery)
         recorded = prepare_datasets(skills, args.record_demos, args.data_dir, seed=0,
-                                    variations_per_scene=args.variations_per_scene, recovery=recovery)
+                                    variations_per_scene=args.variations_per_scene,
+                                    recovery=recovery_config(args.recovery))
         train = [recorded[s] for s in skills]
     if args.demos:
         train = [d.first_episodes(args.demos) for d in train]

@@ -91,6 +91,7 @@ def _cmd_record(args) -> int:
 
     from .data.dataset import KeyframeDataset
     from .data.recording import record_skill
+    from .data.recovery import recovery_config
     from .doctor import SimulatorUnavailable
 
     # Refuse what we must not write before spending minutes recording into it.
@@ -108,7 +109,7 @@ def _cmd_record(args) -> int:
         samples, meta, stats = record_skill(
             args.skill, args.episodes, seed=args.seed, augment_every=args.augment_every, progress=progress,
             keyframes=args.keyframes, workers=args.workers, trajectories=bool(args.trajectory),
-            variations_per_scene=args.variations_per_scene, recovery=_recovery_config(args.recovery),
+            variations_per_scene=args.variations_per_scene, recovery=recovery_config(args.recovery),
         )
     except SimulatorUnavailable as exc:
         return _fail("record", exc)
@@ -126,14 +127,6 @@ def _cmd_record(args) -> int:
                                                    overwrite=args.overwrite))
     print(json.dumps(out))
     return 0
-
-
-def _recovery_config(per_keyframe: int):
-    if not per_keyframe:
-        return None
-    from .data.recovery import RecoveryConfig
-
-    return RecoveryConfig(per_keyframe=per_keyframe)
 
 
 def _check_trajectory_target(path: str, overwrite: bool) -> None:

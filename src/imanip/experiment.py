@@ -19,6 +19,7 @@ from .continual.methods import preset
 from .continual.plugins import PLUGINS
 from .data.dataset import KeyframeDataset, LEGACY_BUFFER
 from .data.recording import record_skill
+from .data.recovery import recovery_config
 from .evaluation import evaluate_skills
 from .evaluation.video import read_video
 from .files import atomic_write_json, atomic_write_text, claim_output, load_tensors, read_json
@@ -205,7 +206,7 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
     dist_utils.barrier()
     with dist_utils.main_first():
         datasets = prepare_datasets(scenario.skills, cfg.demos, cfg.data_dir,
-                                    variations_per_scene=cfg.variations_per_scene)
+                                    variations_per_scene=cfg.variations_per_scene, recovery=recovery_config(cfg.recovery))
     main = dist_utils.is_main()
     evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates)
     docs = []

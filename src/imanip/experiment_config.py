@@ -39,6 +39,8 @@ class ExperimentConfig:
     demos: int = 20
     #: record each scene in this many variations (same layout, another instruction)
     variations_per_scene: int = 1
+    #: recovery samples recorded per keyframe of every demo (imanip.data.recovery; 0: none)
+    recovery: int = 0
     steps: int = 1000
     base_steps: int = 2000
     batch_size: int = 4
@@ -90,10 +92,13 @@ class ExperimentConfig:
             raise ValueError(f"selector {self.selector!r}: choose one of {sorted(SELECTORS)} or none")
         if self.freeze is not None:
             freeze_groups(self.freeze if "," not in self.freeze else tuple(self.freeze.split(",")))
-        for key, low in (("demos", 1), ("variations_per_scene", 1), ("steps", 0), ("base_steps", 0), ("batch_size", 1), ("warmup_steps", 0),
+        for key, low in (("demos", 1), ("variations_per_scene", 1), ("recovery", 0), ("steps", 0), ("base_steps", 0), ("batch_size", 1), ("warmup_steps", 0),
                          ("episodes", 1), ("max_keyframes", 1), ("videos", 0), ("candidates", 1)):
-            if int(getattr(self, key)) < low:
-                raise ValueError(f"{key} must be >= {low}, got {getattr(self, key)}")
+            value = getattr(self, key)
+            if value is None:  # -1 or "" read as "unset", which only method options may be
+                raise ValueError(f"{key} must be >= {low}, got an unset value (-1 or \"\")")
+            if int(value) < low:
+                raise ValueError(f"{key} must be >= {low}, got {value}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if not self.seeds or any(not isinstance(s, int) for s in self.seeds):

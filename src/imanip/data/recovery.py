@@ -66,6 +66,12 @@ class RecoveryConfig:
         return asdict(self)
 
 
+def recovery_config(per_keyframe: int) -> Optional[RecoveryConfig]:
+    """The default configuration with ``per_keyframe`` detours per keyframe; None for 0 (the
+    form a command-line count or an experiment key takes)."""
+    return RecoveryConfig(per_keyframe=int(per_keyframe)) if per_keyframe else None
+
+
 def random_offset(rng: np.random.Generator, min_offset: float, max_offset: float) -> np.ndarray:
     """A 3-vector in a uniformly random direction, its length uniform in [min, max]."""
     direction = rng.normal(size=3)
