@@ -1,12 +1,9 @@
 """benchmarks/eval_profile.py: an evaluation episode's seconds, split by stage."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
+from benchmark_scripts import load_benchmark
 
 
 @pytest.mark.slow
@@ -16,9 +13,7 @@ def test_splits_the_episodes_seconds_by_stage(simulator, tmp_path, capsys):
     from imanip.training.single import make_policy
 
     path = save_policy(make_policy("cpu", seed=0), tmp_path / "policy.pt", skills=["open_drawer"])
-    spec = importlib.util.spec_from_file_location("eval_profile", ROOT / "benchmarks" / "eval_profile.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("eval_profile")
     assert bench.main([str(path), "--skills", "open_drawer", "--episodes", "1", "--max-keyframes", "2"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     (episode,) = out["episodes"]["open_drawer"]

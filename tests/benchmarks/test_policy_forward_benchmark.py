@@ -1,16 +1,11 @@
 """benchmarks/policy_forward.py prints both sides' timings and that their outputs agree."""
 
-import importlib.util
 import json
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[2]
+from benchmark_scripts import load_benchmark
 
 
 def test_prints_both_kernels_timings_and_agreeing_outputs(capsys):
-    spec = importlib.util.spec_from_file_location("policy_forward_bench", ROOT / "benchmarks" / "policy_forward.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("policy_forward")
     assert bench.main(["--repeats", "1", "--windows", "1"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(out["forward_ms"]) == {"onednn", "native"}

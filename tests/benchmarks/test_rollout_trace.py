@@ -1,19 +1,13 @@
 """benchmarks/rollout_trace.py: closed-loop predictions beside the expert's waypoints."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
+from benchmark_scripts import load_benchmark
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("rollout_trace", ROOT / "benchmarks" / "rollout_trace.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
+    return load_benchmark("rollout_trace")
 
 
 def test_failures_are_told_apart_by_whose_path_they_follow():
