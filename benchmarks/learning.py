@@ -175,6 +175,10 @@ def main(argv=None) -> int:
     p.add_argument("--optimizer", default="adam", choices=("adam", "adamw", "sgd"))
     p.add_argument("--weight-decay", type=float, default=1e-6)
     p.add_argument("--grad-clip", type=float, default=1.0)
+    p.add_argument("--ema", type=float, default=None, metavar="DECAY",
+                   help="evaluate and save the moving average of the weights with this decay (e.g. 0.999)")
+    p.add_argument("--raw-episodes", type=int, default=0,
+                   help="with --ema, also run this many closed-loop episodes per skill on the last raw weights")
     p.add_argument("--no-augment", action="store_true")
     p.add_argument("--max-yaw-deg", type=float, default=0.0, help="SE(3) augmentation yaw range in degrees (PerAct: 45)")
     p.add_argument("--translation-fraction", type=float, default=0.125, help="SE(3) augmentation's shift, of the bounds")
@@ -200,6 +204,8 @@ def main(argv=None) -> int:
     p.add_argument("--save", default="", help="write the trained policy here (as imanip train's policy.pt)")
     p.add_argument("--out", default="", help="also write the summary JSON to this file")
     args = p.parse_args(argv)
+    if args.raw_episodes and args.ema is None:
+        raise SystemExit("learning.py: --raw-episodes compares the raw weights with the average: give --ema too")
 
     import torch
 
@@ -218,7 +224,7 @@ def main(argv=None) -> int:
         steps=args.steps, batch_size=args.batch_size, lr=args.lr, weight_decay=args.weight_decay,
         optimizer=args.optimizer, warmup_steps=args.warmup, schedule=args.schedule, grad_clip=args.grad_clip or None,
         augment=not args.no_augment, max_yaw_deg=args.max_yaw_deg, translation_fraction=args.translation_fraction,
-        seed=args.seed, progress=False, checkpoint_every=0,
+        seed=args.seed, progress=False, checkpoint_every=0, ema_decay=args.ema,
     )
     curve, evals = [], []
     trainer = StageTrainer(
@@ -254,17 +260,22 @@ def main(argv=None) -> int:
     )), flush=True)
 
     def evaluate(step):
-        row = dict(step=step, train_s=round(train_s, 1), train=match_over(module, eval_train))
-        if key_train:
-            row["train_keyframes"] = match_over(module, key_train)
-        if eval_held:
-            row["heldout"] = match_over(module, eval_held)
-        if key_held:
-            row["heldout_keyframes"] = match_over(module, key_held)
-        if key_train:
-            row["instruction"] = dict(train=instruction_over(module, key_train))
+        with trainer.averaged():  # with --ema the averaged weights, else the raw ones
+            row = dict(step=step, train_s=round(train_s, 1), train=match_over(module, eval_train))
+            if key_train:
+                row["train_keyframes"] = match_over(module, key_train)
+            if eval_held:
+                row["heldout"] = match_over(module, eval_held)
             if key_held:
-                row["instruction"]["heldout"] = instruction_over(module, key_held)
+                row["heldout_keyframes"] = match_over(module, key_held)
+            if key_train:
+                row["instruction"] = dict(train=instruction_over(module, key_train))
+                if key_held:
+                    row["instruction"]["heldout"] = instruction_over(module, key_held)
+        if trainer.average is not None and key_held:
+            # the raw weights beside the average, on the numbers that decide
+            row["raw"] = dict(heldout_keyframes=match_over(module, key_held),
+                              instruction=dict(heldout=instruction_over(module, key_held)))
         evals.append(row)
         print(json.dumps({"eval": row}), flush=True)
 
@@ -300,21 +311,30 @@ def main(argv=None) -> int:
     if cfg.steps not in {e["step"] for e in evals}:
         evaluate(cfg.steps)
     skills = [d.skill for d in train_sets]
-    if args.save:
-        save_policy(module, args.save, skills=skills, bounds=bounds)
     summary = {k: v for k, v in evals[-1].items() if k not in ("step", "train_s")}
-    if args.episodes:
+
+    def closed_loop(episodes):
         from imanip.evaluation import evaluate_skills
 
         module.eval()
-        results = evaluate_skills(module, skills, args.episodes, max_keyframes=args.max_keyframes,
+        results = evaluate_skills(module, skills, episodes, max_keyframes=args.max_keyframes,
                                   workers=args.eval_workers or os.cpu_count() or 1, candidates=args.candidates)
         seconds = results.pop("_seconds")
-        summary["closed_loop"] = {s: r["success"] for s, r in results.items()}
-        summary["closed_loop_detail"] = dict(
+        detail = dict(
             {s: {k: r[k] for k in ("successes", "episodes", "failures", "keyframes_mean", "seconds_per_episode",
                  "per_episode", "per_episode_reason", "fallbacks") if k in r}
              for s, r in results.items()}, seconds=seconds)
+        return {s: r["success"] for s, r in results.items()}, detail
+
+    if trainer.average is not None:
+        if args.raw_episodes:
+            raw = summary.setdefault("raw", {})
+            raw["closed_loop"], raw["closed_loop_detail"] = closed_loop(args.raw_episodes)
+        trainer.finish()  # the module takes the average (and the checkpoint says so)
+    if args.save:
+        save_policy(module, args.save, skills=skills, bounds=bounds)
+    if args.episodes:
+        summary["closed_loop"], summary["closed_loop_detail"] = closed_loop(args.episodes)
     summary.update(
         steps=cfg.steps, train_seconds=round(train_s, 1), steps_per_s=round(cfg.steps / max(train_s, 1e-9), 3),
         command="python benchmarks/learning.py " + " ".join(sys.argv[1:] if argv is None else argv),

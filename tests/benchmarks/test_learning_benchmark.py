@@ -12,6 +12,13 @@ def _bench():
     return load_benchmark("learning")
 
 
+def _toy(tmp_path):
+    """8 synthetic samples, the first 4 marked as keyframe observations, saved."""
+    toy = synthetic_dataset(n=8)
+    toy.data["is_keyframe_obs"] = torch.arange(8) < 4
+    return toy.save(tmp_path / "toy")
+
+
 def _lines(capsys):
     return [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
 
@@ -19,9 +26,7 @@ def _lines(capsys):
 @pytest.mark.slow
 def test_prints_a_curve_offline_match_per_head_and_resumes(tmp_path, capsys):
     bench = _bench()
-    toy = synthetic_dataset(n=8)
-    toy.data["is_keyframe_obs"] = torch.arange(8) < 4
-    data = toy.save(tmp_path / "toy")
+    data = _toy(tmp_path)
     ckpt = tmp_path / "trainer.pt"
     args = ["--data", str(data), "--steps", "4", "--eval-at", "2", "--log-every", "2", "--no-augment", "--threads", "1",
             "--checkpoint", str(ckpt), "--checkpoint-every", "2", "--out", str(tmp_path / "out.json")]
@@ -56,3 +61,32 @@ def test_unknown_policy_field_is_named():
         bench.policy_overrides(["voxels=16"])
     assert bench.policy_overrides(["conv_norm=none", "head_norm=false", "voxel_size=16"]) == dict(
         conv_norm=None, head_norm=False, voxel_size=16)
+
+
+@pytest.mark.slow
+def test_ema_evaluates_and_saves_the_average_beside_the_raw_weights(tmp_path, capsys):
+    from imanip.training import load_policy
+
+    bench = _bench()
+    data = _toy(tmp_path)
+    args = ["--data", str(data), "--steps", "4", "--log-every", "2", "--no-augment", "--threads", "1", "--ema", "0.5",
+            "--save", str(tmp_path / "policy.pt")]
+    with pytest.raises(SystemExit, match="give --ema too"):
+        bench.main(["--data", str(data), "--raw-episodes", "2"])
+    assert bench.main(args) == 0
+    summary = _lines(capsys)[-1]
+    # no held-out set: nothing to compare the raw weights on
+    assert "raw" not in summary and summary["steps"] == 4
+    saved, _ = load_policy(tmp_path / "policy.pt")
+    # the saved policy is the average, not the last weights of the same run without --ema
+    assert any(not torch.equal(a, b) for a, b in zip(saved.policy.state_dict().values(),
+                                                       _raw_after(bench, data, tmp_path).values()))
+
+
+def _raw_after(bench, data, tmp_path):
+    from imanip.training import load_policy
+
+    args = ["--data", str(data), "--steps", "4", "--log-every", "2", "--no-augment", "--threads", "1",
+            "--save", str(tmp_path / "raw.pt")]
+    assert bench.main(args) == 0
+    return load_policy(tmp_path / "raw.pt")[0].policy.state_dict()

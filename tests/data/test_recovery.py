@@ -35,6 +35,10 @@ def test_datasets_recorded_before_recovery_read_as_demo_samples_only(tmp_path):
     loaded = type(ds).load(tmp_path / "old")
     assert not loaded.data[RECOVERY_KEY].any() and len(loaded) == len(ds)
     assert loaded.without_recovery() is loaded
+    # an in-memory TensorDict without the column is read the same way, and left untouched
+    given = ds.data.clone()
+    built = type(ds)(given, ds.meta)
+    assert RECOVERY_KEY not in given.keys() and not built.data[RECOVERY_KEY].any()
 
 
 def test_without_recovery_keeps_the_demo_rows():

@@ -68,3 +68,44 @@ def test_the_paper_size_and_old_checkpoints_take_the_cross_attention_route_only(
     del state["config"]["language_film"]  # written before the field existed
     rebuilt = build_policy(state)
     assert not rebuilt.policy.config.language_film
+
+
+def test_encoder_film_starts_as_the_identity_and_is_trained_with_the_encoder():
+    plain = VoxelPolicy(tiny_config(language_film=True, input_dropout=0.0, attn_dropout=0.0)).eval()
+    torch.manual_seed(0)
+    conditioned = VoxelPolicy(tiny_config(language_film=True, encoder_film=True, input_dropout=0.0,
+                                          attn_dropout=0.0)).eval()
+    # the same weights everywhere else: the new layers start at zero, so the outputs agree
+    missing, unexpected = conditioned.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and missing and all(".film." in name for name in missing)
+    for instruction in ("turn left tap", "turn right tap"):
+        a, b = _outputs(plain, instruction), _outputs(conditioned, instruction)
+        assert torch.allclose(a["trans"], b["trans"], atol=1e-5)
+    # one FiLM per UNet block (stem, each level down and up), in the encoder's group
+    levels = len(conditioned.config.unet_channels)
+    assert len(conditioned.voxel_encoder.film) == 2 * levels - 1
+    encoder = {n for n, _ in conditioned.parameter_groups()["encoder"]}
+    assert {n for n, _ in conditioned.named_parameters() if ".film." in n} <= encoder
+    # once trained, the encoder's own features depend on the instruction
+    for film in conditioned.voxel_encoder.film:
+        torch.nn.init.normal_(film.proj.weight, std=0.1)
+    grid = torch.rand(1, NUM_VOXEL_CHANNELS, *[conditioned.config.voxel_size] * 3)
+    lang = torch.randn(2, conditioned.language_encoder.dim)
+    with torch.no_grad():
+        feats = conditioned.voxel_encoder(grid.expand(2, -1, -1, -1, -1), lang)
+    assert not torch.allclose(feats[0], feats[1])
+    with pytest.raises(ValueError, match="needs the pooled instruction"):
+        conditioned.voxel_encoder(grid)
+
+
+def test_encoder_film_off_builds_the_same_model_as_before():
+    torch.manual_seed(0)
+    a = VoxelPolicy(tiny_config(language_film=True))
+    torch.manual_seed(0)
+    b = VoxelPolicy(tiny_config(language_film=True, encoder_film=False))
+    assert a.voxel_encoder.film is None
+    sa, sb = a.state_dict(), b.state_dict()
+    assert list(sa) == list(sb) and all(torch.equal(sa[k], sb[k]) for k in sa)
+    state = policy_state(a)
+    del state["config"]["encoder_film"]  # a checkpoint written before the field existed
+    assert build_policy(state).policy.voxel_encoder.film is None

@@ -67,7 +67,9 @@ class KeyframeDataset:
         if "instructions" not in meta or "skill" not in meta:
             raise ValueError("KeyframeDataset: meta needs 'skill' and 'instructions'")
         if RECOVERY_KEY not in data.keys():
-            # Recorded before recovery samples existed: every row is a demo's own.
+            # Recorded before recovery samples existed: every row is a demo's own. A shallow
+            # copy gets the column, so the caller's TensorDict is left as it was given.
+            data = data.clone(recurse=False)
             data.set(RECOVERY_KEY, torch.zeros(data.shape[0], dtype=torch.bool))
         self.data = data
         self.meta = meta

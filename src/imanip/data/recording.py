@@ -211,7 +211,6 @@ def build_samples(env, traj: DenseTrajectory, keyframes: list[int], targets: lis
         rows.append(_sample_row(cam, low_dim, targets[j], bounds, voxel_size, episode, j, frame,
                                 frame == 0 or frame in keyframes, variation, False))
     if recovery is not None:
-        starts = [0] + list(keyframes[:-1])
         for d in detours(env, traj, keyframes, targets, recovery, rng or np.random.default_rng(recovery.seed)):
             if detour_log is not None:
                 detour_log.append(d.status)
@@ -223,7 +222,7 @@ def build_samples(env, traj: DenseTrajectory, keyframes: list[int], targets: lis
             low_dim = low_dim_vector(d.gripper_open, d.qpos[-2:], d.tcp_position,
                                      timestep_feature(d.keyframe + 1, max_keyframes))
             rows.append(_sample_row(cam, low_dim, targets[d.keyframe], bounds, voxel_size, episode, d.keyframe,
-                                    starts[d.keyframe], False, variation, True))
+                                    d.start_frame, False, variation, True))
     return torch.stack(rows)
 
 

@@ -125,9 +125,10 @@ def _first(value) -> np.ndarray:
 @dataclass
 class Detour:
     """One recovery state: the simulator state to render, the keyframe index it is labelled
-    with, and how it went."""
+    with, the demo frame it was commanded from, and how it went."""
 
     keyframe: int
+    start_frame: int
     sim_state: Optional[torch.Tensor]
     tcp_position: Optional[np.ndarray]
     qpos: Optional[np.ndarray]
@@ -159,17 +160,17 @@ def detours(env, traj, keyframes: list[int], targets: list, config: RecoveryConf
             goal = position + random_offset(rng, config.min_offset, config.max_offset)
             result = executor.move_to(goal, quaternion, None, ignore_collision=True)
             if result.status.startswith(("unreachable", "plan_failed")):
-                out.append(Detour(j, None, None, None, gripper_open, "unreachable"))
+                out.append(Detour(j, start, None, None, None, gripper_open, "unreachable"))
                 continue
             moved = disturbance(before, scene_layout(base, executor))
             tcp, _ = executor.tcp_pose()
             if moved > config.max_scene_motion:
-                out.append(Detour(j, None, None, None, gripper_open, "moved scene"))
+                out.append(Detour(j, start, None, None, None, gripper_open, "moved scene"))
             elif np.linalg.norm(tcp - position) < config.min_offset - SHORT_TOLERANCE:
                 # Blocked on the way (the table, an object): too close to the target to be a miss.
-                out.append(Detour(j, None, None, None, gripper_open, "not reached"))
+                out.append(Detour(j, start, None, None, None, gripper_open, "not reached"))
             else:
-                out.append(Detour(j, base.get_state()[0].cpu().clone(), tcp.copy(), executor.qpos().copy(),
+                out.append(Detour(j, start, base.get_state()[0].cpu().clone(), tcp.copy(), executor.qpos().copy(),
                                   gripper_open, "ok"))
         start = frame_end
     return out

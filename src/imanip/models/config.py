@@ -104,6 +104,10 @@ class PolicyConfig:
     # separate within 200 (docs/results.md). The paper size keeps PerAct's route, which
     # grounds CLIP tokens over PerAct's 600k steps; that is untested here.
     language_film: bool = False
+    # The pooled instruction also scales and shifts every level of the voxel UNet (FiLM,
+    # zero at the start; imanip.models.voxel_encoder), so the choice of object can be made
+    # where the object's voxels are rather than only in the decoder's final readout.
+    encoder_film: bool = False
     # A sub-voxel offset per voxel (3 channels beside the translation logits), read at the
     # argmax voxel: the position is no longer snapped to a voxel centre (up to half a
     # voxel per axis, 1 cm at 32^3). Not in PerAct; the paper size keeps it off.

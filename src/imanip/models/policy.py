@@ -97,6 +97,10 @@ class VoxelPolicy(nn.Module):
         self.voxelizer = Voxelizer(cfg.scene_bounds, cfg.voxel_size)
         self.voxel_encoder = VoxelUNet3D(NUM_VOXEL_CHANNELS, cfg.unet_channels, cfg.voxel_feat_dim, norm=cfg.conv_norm)
         self.language_encoder = language_encoder if language_encoder is not None else build_language_encoder(cfg)
+        if cfg.encoder_film:
+            # after the language encoder, whose width it needs (the order keeps the
+            # initialisation of every other part as it was without the option)
+            self.voxel_encoder.condition_on_language(self.language_encoder.dim)
         self.proprio_norm = ProprioStandardizer(cfg.proprio_dim)
         self.proprio_encoder = ProprioEncoder(cfg.proprio_dim, cfg.token_dim, cfg.proprio_hidden)
         self.patchify = PatchEmbed3d(cfg.voxel_feat_dim, cfg.token_dim, cfg.patch_size)
@@ -256,10 +260,12 @@ class VoxelPolicy(nn.Module):
         if not self.config.timestep_input:
             low_dim = torch.cat([low_dim[:, :-1], torch.zeros_like(low_dim[:, -1:])], dim=1)
         with self._autocast(grid.device):
-            feats = self.voxel_encoder(grid)
+            pooled = (pooled_language(lang, lang_pad)
+                      if self.config.language_film or self.config.encoder_film else None)
+            feats = self.voxel_encoder(grid, pooled if self.config.encoder_film else None)
             tokens = self.patchify(feats)
             proprio = self.proprio_encoder(low_dim)
-            language = pooled_language(lang, lang_pad) if self.config.language_film else None
+            language = pooled if self.config.language_film else None
             out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio, pooled=language)
             out = self.decoder(out_tokens, feats, low_dim, target_index, language)
         return {k: out[k].float() for k in OUTPUT_KEYS + ("offset",) if k in out}

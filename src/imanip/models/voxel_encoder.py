@@ -7,6 +7,7 @@ from typing import Optional, Sequence
 import torch
 from torch import Tensor, nn
 
+from .conditioning import LanguageFiLM
 from .conv import Conv3d
 
 # PerAct's convolutions use leaky ReLU and no normalisation. Without it the stacks here
@@ -70,10 +71,17 @@ class VoxelUNet3D(nn.Module):
     ``channels`` gives the width of each level, the first at full resolution and each
     further one at half the previous resolution; any V works (odd sizes included).
     ``norm="group"`` puts a GroupNorm after every 3x3x3 convolution.
+
+    With ``language_dim`` every level's features, on the way down and on the way up, are
+    scaled and shifted by the pooled instruction (:class:`LanguageFiLM`, zero at the
+    start), as CLIPort conditions its decoder: the encoder can then pick out "the cyan
+    jar" where the voxels are, and the coarser levels carry that choice to the empty
+    voxels around it (the keyframe above an item), instead of leaving the whole choice to
+    a per-channel readout at the end.
     """
 
     def __init__(self, in_channels: int = 10, channels: Sequence[int] = (16, 32, 64), out_channels: int = 64,
-                 norm: Optional[str] = None):
+                 norm: Optional[str] = None, language_dim: int = 0):
         super().__init__()
         channels = [int(c) for c in channels]
         if not channels:
@@ -90,18 +98,43 @@ class VoxelUNet3D(nn.Module):
             _Up(channels[i], channels[i - 1], channels[i - 1], norm=norm) for i in range(len(channels) - 1, 0, -1)
         )
         self.head = nn.Sequential(nn.Conv3d(channels[0], out_channels, 1), nn.LeakyReLU(_SLOPE, inplace=True))
+        self.channels = channels
+        self.language_dim = 0
+        self.film = None
+        if language_dim:
+            self.condition_on_language(language_dim)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def condition_on_language(self, language_dim: int) -> None:
+        """Add the FiLM layers (zero at the start: the outputs stay what they were)."""
+        if self.film is not None:
+            raise ValueError("VoxelUNet3D: already conditioned on the instruction")
+        if int(language_dim) < 1:
+            raise ValueError(f"VoxelUNet3D: language_dim must be a positive int, got {language_dim!r}")
+        self.language_dim = int(language_dim)
+        c = self.channels
+        # one per block output: the stem, each level down, each level up
+        widths = c + [c[i - 1] for i in range(len(c) - 1, 0, -1)]
+        self.film = nn.ModuleList(LanguageFiLM(self.language_dim, w) for w in widths)
+
+    def forward(self, x: Tensor, language: Optional[Tensor] = None) -> Tensor:
+        """``language`` (B, language_dim): the pooled instruction, needed with ``language_dim``."""
         if x.dim() != 5 or x.shape[1] != self.in_channels:
             raise ValueError(
                 f"VoxelUNet3D: expected (B, {self.in_channels}, V, V, V), got {tuple(x.shape)}"
             )
-        x = self.stem(x)
+        films = iter(self.film) if self.film is not None else None
+        if films is not None and language is None:
+            raise ValueError("VoxelUNet3D: built with language_dim, so forward needs the pooled instruction")
+
+        def condition(h: Tensor) -> Tensor:
+            return h if films is None else next(films)(h, language)
+
+        x = condition(self.stem(x))
         skips = [x]
         for down in self.down:
-            x = down(x)
+            x = condition(down(x))
             skips.append(x)
         skips.pop()
         for up in self.up:
-            x = up(x, skips.pop())
+            x = condition(up(x, skips.pop()))
         return self.head(x)

@@ -15,6 +15,7 @@ averaged, and checkpoints hold every rank's sampler and RNG states, written by r
 
 from __future__ import annotations
 
+import contextlib
 import math
 import random
 import time
@@ -29,6 +30,7 @@ from .. import distributed as dist_utils
 from ..observation import TCP_SLICE
 from ..data.batches import to_policy_batch
 from ..files import DataFileError, load_tensors, save_described
+from .averaging import WeightAverage
 from .checkpoint import policy_state
 from ..objectives.augmentation import SE3Augmentation
 
@@ -60,6 +62,9 @@ class TrainConfig:
     checkpoint_every: int = 250
     seed: int = 0
     progress: bool = True
+    #: keep an exponential moving average of the trained weights with this decay and end
+    #: the stage on it (imanip.training.averaging); None: the last step's weights
+    ema_decay: Optional[float] = None
     #: DDP's find_unused_parameters: only for methods whose losses leave trainable
     #: parameters without a gradient in some steps (it costs a graph traversal per step)
     find_unused_parameters: bool = False
@@ -71,6 +76,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: optimizer must be adam, adamw or sgd, got {self.optimizer!r}")
         if self.schedule not in ("cosine", "constant"):
             raise ValueError(f"TrainConfig: schedule must be cosine or constant, got {self.schedule!r}")
+        if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
+            raise ValueError(f"TrainConfig: ema_decay must lie in (0, 1) or be None, got {self.ema_decay!r}")
 
 
 @dataclass
@@ -156,6 +163,7 @@ class StageTrainer:
         if not self.params:
             raise ValueError("StageTrainer: no trainable parameters (everything is frozen)")
         self.optimizer = self._make_optimizer()
+        self.average = WeightAverage(self.params, config.ema_decay) if config.ema_decay else None
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self._lr_factor)
         self.world = dist_utils.world_size()
         if config.batch_size % self.world:
@@ -226,6 +234,8 @@ class StageTrainer:
         )
         if self.world > 1:
             state["ranks"] = dist_utils.gather_objects(self._rank_state())
+        if self.average is not None:
+            state["average"] = self.average.state_dict()
         for i, loss in enumerate(self.losses):
             if hasattr(loss, "trainer_state"):
                 state[f"loss_{i}"] = loss.trainer_state()
@@ -239,6 +249,11 @@ class StageTrainer:
         self.scheduler.load_state_dict(state["scheduler"])
         self.step = int(state["step"])
         self.history = list(state["history"])
+        if self.average is not None:
+            if "average" in state:
+                self.average.load_state_dict(state["average"])
+            else:  # written without averaging: the average starts at the resumed weights
+                self.average = WeightAverage(self.params, self.config.ema_decay)
         ranks = state.get("ranks", [state])
         if len(ranks) != self.world:
             raise ValueError(
@@ -249,6 +264,18 @@ class StageTrainer:
         self.sampler.load_state_dict(own["sampler"])
         self.aug_generator.set_state(own["aug_generator"])
         _set_rng_state(own["rng"])
+
+    def averaged(self):
+        """A context in which the module holds the averaged weights (the raw ones without
+        ``ema_decay``): to evaluate mid-run what the stage would end on."""
+        return self.average.applied() if self.average is not None else contextlib.nullcontext()
+
+    def finish(self) -> None:
+        """End the stage: with ``ema_decay`` the module takes the averaged weights, and the
+        checkpoint is written (a later resume of this finished stage stays there)."""
+        if self.average is not None:
+            self.average.copy_to_params()
+        self.save()
 
     def save(self) -> None:
         if self.checkpoint is not None:
@@ -289,6 +316,8 @@ class StageTrainer:
             grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.config.grad_clip)
         self.optimizer.step()
         self.scheduler.step()
+        if self.average is not None:
+            self.average.update()
         scalars = {k: v.detach().float().reshape(()) for k, v in terms.items()} | {"loss": total.detach().float()}
         if self.world > 1:
             # The global batch's loss, identical on every rank (one small all-reduce).
@@ -347,7 +376,7 @@ class StageTrainer:
         if bar is not None:
             bar.close()
         if self.step >= c.steps:
-            self.save()
+            self.finish()
         self.module.eval()
         return TrainResult(
             steps=self.step,
