@@ -90,6 +90,7 @@ def load_sets(args):
             raise SystemExit("learning.py: give --skills or --data")
         recorded = prepare_datasets(skills, args.record_demos, args.data_dir, seed=0,
                                     variations_per_scene=args.variations_per_scene,
+                                    variation_order=args.variation_order,
                                     recovery=recovery_config(args.recovery))
         train = [recorded[s] for s in skills]
     if args.demos:
@@ -159,6 +160,8 @@ def main(argv=None) -> int:
     p.add_argument("--demos", type=int, default=0, help="train on the first N demos of each skill (0: all)")
     p.add_argument("--variations-per-scene", type=int, default=1,
                    help="record each training scene in this many variations (same layout, other instruction)")
+    p.add_argument("--variation-order", default="drawn", choices=("drawn", "cycled"),
+                   help="each training scene's variation: the one its seed draws, or seed %% count")
     p.add_argument("--recovery", type=int, default=0,
                    help="record with this many recovery detours per keyframe (imanip.data.recovery; 0: none)")
     p.add_argument("--drop-recovery", action="store_true", help="train without the datasets' recovery samples")

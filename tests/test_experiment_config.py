@@ -20,6 +20,7 @@ from imanip.experiment_config import EXPERIMENT_KEYS, ExperimentConfig, coerce
     (dict(arrival_radius=0.0), "arrival_radius must be > 0"),
     (dict(variations_per_scene=0), "variations_per_scene must be >= 1"),
     (dict(recovery=-1), "recovery must be >= 0"),
+    (dict(variation_order="balanced"), "variation_order 'balanced': choose drawn or cycled"),
     (dict(candidates=0), "candidates must be >= 1"),
 ])
 def test_every_wrong_name_or_range_is_refused_with_what_is_allowed(change, message):

@@ -110,6 +110,7 @@ def _cmd_record(args) -> int:
             args.skill, args.episodes, seed=args.seed, augment_every=args.augment_every, progress=progress,
             keyframes=args.keyframes, workers=args.workers, trajectories=bool(args.trajectory),
             variations_per_scene=args.variations_per_scene, recovery=recovery_config(args.recovery),
+            variation_order=args.variation_order,
         )
     except SimulatorUnavailable as exc:
         return _fail("record", exc)
@@ -351,6 +352,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recovery", type=_count(0), default=0, metavar="N",
                    help="also store N recovery states per keyframe: the tool 3-6 cm off the keyframe, labelled "
                         "with it (DART-style; 0: none)")
+    p.add_argument("--variation-order", choices=["drawn", "cycled"], default="drawn",
+                   help="each scene's variation: the one its seed draws, or seed %% count (every variation named)")
     p.add_argument("--trajectory", default=None, metavar="FILE.h5",
                    help="also write the demos in ManiSkill's trajectory format (FILE.h5 + FILE.json)")
     p.set_defaults(func=_cmd_record)

@@ -36,10 +36,11 @@ def log(msg: str) -> None:
 
 
 def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, keyframes: str = "waypoints",
-                     variations_per_scene: int = 1, recovery=None) -> dict:
+                     variations_per_scene: int = 1, recovery=None, variation_order: str = "drawn") -> dict:
     """Record ``demos`` demos per skill once; later calls load them from ``data_dir``.
     ``variations_per_scene`` > 1 records each scene in that many variations, ``recovery``
-    (a :class:`~imanip.data.recovery.RecoveryConfig`) adds recovery samples
+    (a :class:`~imanip.data.recovery.RecoveryConfig`) adds recovery samples,
+    ``variation_order="cycled"`` names variation ``seed % count`` in each scene
     (:func:`~imanip.data.recording.record_skill`); each in a folder of its own."""
 
     out = {}
@@ -48,7 +49,8 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, ke
         suffix = "" if keyframes == "waypoints" else f"_{keyframes}"
         paired = "" if variations_per_scene == 1 else f"_{variations_per_scene}perscene"
         detours = "" if recovery is None else f"_recovery{recovery.per_keyframe}"
-        path = Path(data_dir) / f"{skill}_{demos}demos{paired}{detours}_seed{seed}{suffix}"
+        order = "" if variation_order == "drawn" else f"_{variation_order}"
+        path = Path(data_dir) / f"{skill}_{demos}demos{paired}{detours}{order}_seed{seed}{suffix}"
         if (path / "meta.json").is_file():
             if (path / LEGACY_BUFFER).is_dir():
                 # Our own cache in the pickled layout older versions wrote: record it anew.
@@ -63,7 +65,8 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, ke
                     "re-recording")
         log(f"recording {demos} demos of {skill} -> {path}")
         samples, meta, stats = record_skill(skill, demos, seed=seed, keyframes=keyframes,
-                                            variations_per_scene=variations_per_scene, recovery=recovery)
+                                            variations_per_scene=variations_per_scene, recovery=recovery,
+                                            variation_order=variation_order)
         KeyframeDataset(samples, meta).save(path, overwrite=True)
         log(f"  {json.dumps(stats.summary())}")
         out[skill] = KeyframeDataset.load(path)
@@ -206,7 +209,8 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
     dist_utils.barrier()
     with dist_utils.main_first():
         datasets = prepare_datasets(scenario.skills, cfg.demos, cfg.data_dir,
-                                    variations_per_scene=cfg.variations_per_scene, recovery=recovery_config(cfg.recovery))
+                                    variations_per_scene=cfg.variations_per_scene, recovery=recovery_config(cfg.recovery),
+                                    variation_order=cfg.variation_order)
     main = dist_utils.is_main()
     evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates)
     docs = []

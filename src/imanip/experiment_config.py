@@ -39,6 +39,8 @@ class ExperimentConfig:
     demos: int = 20
     #: record each scene in this many variations (same layout, another instruction)
     variations_per_scene: int = 1
+    #: each scene's variation: "drawn" by its seed, or "cycled" (seed % count, every one named)
+    variation_order: str = "drawn"
     #: recovery samples recorded per keyframe of every demo (imanip.data.recovery; 0: none)
     recovery: int = 0
     steps: int = 1000
@@ -90,6 +92,8 @@ class ExperimentConfig:
             raise ValueError(f"scenario {self.scenario!r}: expected the form Bn-kNm (e.g. B5-5N1)")
         if self.selector not in (None, "none") and self.selector not in SELECTORS:
             raise ValueError(f"selector {self.selector!r}: choose one of {sorted(SELECTORS)} or none")
+        if self.variation_order not in ("drawn", "cycled"):
+            raise ValueError(f"variation_order {self.variation_order!r}: choose drawn or cycled")
         if self.freeze is not None:
             freeze_groups(self.freeze if "," not in self.freeze else tuple(self.freeze.split(",")))
         for key, low in (("demos", 1), ("variations_per_scene", 1), ("recovery", 0), ("steps", 0), ("base_steps", 0), ("batch_size", 1), ("warmup_steps", 0),
@@ -142,6 +146,8 @@ class ExperimentConfig:
         for key in ("per_keyframe", "prompt_length", "extend_dim", "distill_weight", "memory_fraction", "selector"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
+        if self.variation_order not in ("drawn", "cycled"):
+            raise ValueError(f"variation_order {self.variation_order!r}: choose drawn or cycled")
         if self.freeze is not None:
             out["freeze"] = self.freeze if "," not in self.freeze else tuple(self.freeze.split(","))
         return out

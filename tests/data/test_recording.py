@@ -160,3 +160,15 @@ def test_a_scene_recorded_in_several_variations_keeps_its_layout(recorded):
     assert not torch.equal(first[0]["action", "trans_idx"], first[1]["action", "trans_idx"])
     with pytest.raises(ValueError, match="variations_per_scene"):
         record_skill("open_drawer", 1, variations_per_scene=0)
+
+
+def test_cycled_variations_name_seed_mod_count_on_the_seeds_own_layout(recorded):
+    from imanip.data.recording import record_skill
+
+    _, samples, meta, _ = recorded
+    cycled, cycled_meta, _ = record_skill("open_drawer", 2, seed=2, augment_every=0, variation_order="cycled")
+    # open_drawer has 3 drawers (bottom, middle, top): seeds 2 and 3 name the top one, then the bottom one
+    assert cycled_meta["seeds"] == [2, 3] and cycled_meta["variations"] == [2, 0]
+    assert cycled_meta["variation_order"] == "cycled" and meta["variation_order"] == "drawn"
+    with pytest.raises(ValueError, match="variation_order must be one of"):
+        record_skill("open_drawer", 1, variation_order="balanced")

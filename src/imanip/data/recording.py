@@ -115,6 +115,8 @@ def keyframes_of(traj: DenseTrajectory, n_arm: int = 7, delta: float = STOPPING_
 
 
 KEYFRAME_SOURCES = ("waypoints", "heuristic")
+#: how a demo's variation is chosen: the one its seed draws, or seed % count
+VARIATION_ORDERS = ("drawn", "cycled")
 
 
 def keyframe_targets(traj: DenseTrajectory, source: str = "waypoints", n_arm: int = 7):
@@ -248,11 +250,15 @@ def _attempt(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_s
 
 
 def _attempt_scene(env, seed: int, keyframes: str, augment_every: int, bounds, voxel_size: int, dense: bool = False,
-                   per_scene: int = 1, recovery: Optional[RecoveryConfig] = None) -> list[dict]:
-    """The scene of ``seed`` in the variation it draws and, with ``per_scene`` > 1, in the
-    next ``per_scene - 1`` variations too (the layout is the seed's in every one)."""
-    first = _attempt(env, seed, keyframes, augment_every, bounds, voxel_size, dense, recovery=recovery)
+                   per_scene: int = 1, recovery: Optional[RecoveryConfig] = None,
+                   variation_order: str = "drawn") -> list[dict]:
+    """The scene of ``seed`` in the variation it draws (``variation_order="cycled"``: in
+    variation ``seed % count``) and, with ``per_scene`` > 1, in the next ``per_scene - 1``
+    variations too (the layout is the seed's in every one)."""
     count = type(env.base).num_variations()
+    named = seed % count if variation_order == "cycled" else None
+    first = _attempt(env, seed, keyframes, augment_every, bounds, voxel_size, dense, variation=named,
+                     recovery=recovery)
     out = [first]
     for j in range(1, min(per_scene, count)):
         out.append(_attempt(env, seed, keyframes, augment_every, bounds, voxel_size, dense,
@@ -265,14 +271,14 @@ def _make_env(env_id: str, env_kwargs: Optional[dict]):
 
 
 def _record_block(env_id, seeds, keyframes, augment_every, voxel_size, env_kwargs, dense=False,
-                  per_scene=1, recovery=None) -> list[dict]:
+                  per_scene=1, recovery=None, variation_order="drawn") -> list[dict]:
     """A worker process: attempts on consecutive seeds with its own environment."""
     torch.set_num_threads(1)
     env = _make_env(env_id, env_kwargs)
     try:
         return [r for s in seeds
                 for r in _attempt_scene(env, s, keyframes, augment_every, env.bounds.as_tuple(), voxel_size, dense,
-                                        per_scene, recovery)]
+                                        per_scene, recovery, variation_order)]
     finally:
         env.close()
 
@@ -291,6 +297,7 @@ def record_skill(
     trajectories: bool = False,
     variations_per_scene: int = 1,
     recovery: Optional[RecoveryConfig] = None,
+    variation_order: str = "drawn",
 ):
     """Record ``episodes`` successful demos; returns (samples TensorDict, meta, stats).
 
@@ -299,6 +306,12 @@ def record_skill(
     instruction leave the policy one way to tell them apart, reading it; with one
     variation per scene it can learn each layout's answer by heart instead
     (docs/results.md).
+
+    ``variation_order="cycled"`` records seed ``s`` in variation ``s % count`` instead of the
+    one the seed draws, so 20 demos of a skill with 20 variations name each once (as
+    RLBench records per variation, and as the evaluation cycles them); drawn variations
+    left 8 of close_jar's 20 colours unnamed in 20 demos, words a policy that learns its
+    vocabulary from the demos never sees.
 
     With ``trajectories`` the successful demos' dense trajectories (every joint command and
     simulator state, in ManiSkill's terms) are kept in ``stats.trajectories``, for
@@ -322,6 +335,8 @@ def record_skill(
     if int(variations_per_scene) != variations_per_scene or variations_per_scene < 1:
         raise ValueError(f"record: variations_per_scene must be a positive integer, got {variations_per_scene!r}")
     per_scene = int(variations_per_scene)
+    if variation_order not in VARIATION_ORDERS:
+        raise ValueError(f"record: variation_order must be one of {VARIATION_ORDERS}, got {variation_order!r}")
     suite = skills()
     env_id = suite.env_id(skill)
     skill_name = suite.classes[skill].skill_name if skill in suite.classes else skill
@@ -342,11 +357,11 @@ def record_skill(
         if pool is None:
             for s in block:  # one at a time, so progress moves with every demo
                 yield from _attempt_scene(env, s, keyframes, augment_every, bounds, voxel_size, trajectories, per_scene,
-                                          recovery)
+                                          recovery, variation_order)
             return
         parts = [block[w::workers] for w in range(workers)]
         futures = [pool.submit(_record_block, env_id, part, keyframes, augment_every, voxel_size, env_kwargs,
-                               trajectories, per_scene, recovery)
+                               trajectories, per_scene, recovery, variation_order)
                    for part in parts if part]
         # sorted() is stable: a scene's variations keep their order
         yield from sorted((r for f in futures for r in f.result()), key=lambda r: r["seed"])
@@ -401,6 +416,7 @@ def record_skill(
         seeds=seeds,
         variations=variations,
         variations_per_scene=per_scene,
+        variation_order=variation_order,
         instructions=instructions,
         keyframes=episode_keyframes,
         keyframe_source=keyframes,
