@@ -185,6 +185,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-augment", action="store_true")
     p.add_argument("--max-yaw-deg", type=float, default=0.0, help="SE(3) augmentation yaw range in degrees (PerAct: 45)")
     p.add_argument("--translation-fraction", type=float, default=0.125, help="SE(3) augmentation's shift, of the bounds")
+    p.add_argument("--mirror", type=float, default=0.0,
+                   help="reflect this share of the samples left-to-right (left/right swapped in the instruction)")
     p.add_argument("--balance", default="keyframe", choices=("keyframe", "uniform"))
     p.add_argument("--keyframe-share", type=float, default=None,
                    help="share of each keyframe group's draws on its keyframe observation (default: uniform in the group)")
@@ -228,6 +230,7 @@ def main(argv=None) -> int:
         optimizer=args.optimizer, warmup_steps=args.warmup, schedule=args.schedule, grad_clip=args.grad_clip or None,
         augment=not args.no_augment, max_yaw_deg=args.max_yaw_deg, translation_fraction=args.translation_fraction,
         seed=args.seed, progress=False, checkpoint_every=0, ema_decay=args.ema,
+        mirror=args.mirror,
     )
     curve, evals = [], []
     trainer = StageTrainer(

@@ -20,6 +20,7 @@ from imanip.experiment_config import EXPERIMENT_KEYS, ExperimentConfig, coerce
     (dict(arrival_radius=0.0), "arrival_radius must be > 0"),
     (dict(variations_per_scene=0), "variations_per_scene must be >= 1"),
     (dict(recovery=-1), "recovery must be >= 0"),
+    (dict(mirror=1.5), r"mirror must lie in \[0, 1\]"),
     (dict(variation_order="balanced"), "variation_order 'balanced': choose drawn or cycled"),
     (dict(candidates=0), "candidates must be >= 1"),
 ])

@@ -49,6 +49,9 @@ class ExperimentConfig:
     lr: float = 1e-3
     warmup_steps: int = 100
     augment: bool = True
+    #: the share of training samples reflected left-to-right, "left"/"right" swapped in
+    #: their instruction (imanip.objectives.mirror); 0: none
+    mirror: float = 0.0
     episodes: int = 25
     max_keyframes: int = 25
     #: closed-loop fallback decoding over this many ranked keyframes (1: greedy, as PerAct;
@@ -103,6 +106,8 @@ class ExperimentConfig:
                 raise ValueError(f"{key} must be >= {low}, got an unset value (-1 or \"\")")
             if int(value) < low:
                 raise ValueError(f"{key} must be >= {low}, got {value}")
+        if not 0.0 <= self.mirror <= 1.0:
+            raise ValueError(f"mirror must lie in [0, 1] (a share of the samples), got {self.mirror}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if not self.seeds or any(not isinstance(s, int) for s in self.seeds):

@@ -42,18 +42,22 @@ def test_average_state_round_trip_and_mismatch_named():
             WeightAverage([a], decay)
     with pytest.raises(ValueError, match="ema_decay"):
         TrainConfig(ema_decay=1.0)
+    with pytest.raises(ValueError, match="mirror is a probability"):
+        TrainConfig(mirror=2.0)
 
 
 def _trainer(tmp_path, name, steps=6):
     torch.manual_seed(0)
     module = make_policy("cpu", seed=0)
-    cfg = TrainConfig(steps=steps, batch_size=2, checkpoint_every=2, warmup_steps=2, progress=False, ema_decay=0.5)
+    # with the mirror augmentation too: its draws are part of the resumable state
+    cfg = TrainConfig(steps=steps, batch_size=2, checkpoint_every=2, warmup_steps=2, progress=False, ema_decay=0.5,
+                      mirror=0.5)
     return StageTrainer(module, [KeyframeActionLoss(module)],
                         KeyframeBatches.from_datasets([synthetic_dataset()], seed=0), cfg, checkpoint=tmp_path / name)
 
 
 @pytest.mark.slow
-def test_stage_ends_on_the_average_and_resumes_it_exactly(tmp_path):
+def test_stage_ends_on_the_average_and_resumes_it_and_the_mirror_draws_exactly(tmp_path):
     full = _trainer(tmp_path, "full.pt")
     full.fit(resume=False)
     params = [p.detach() for p in full.params]

@@ -41,6 +41,47 @@ def yaw_matrix(angle: Tensor) -> Tensor:
     return torch.stack([c, -s, zeros, s, c, zeros, zeros, zeros, ones], dim=-1).reshape(-1, 3, 3)
 
 
+def position_slice(owner: str, low_dim_position: Optional[tuple]) -> Optional[tuple]:
+    """``(start, stop)`` of a world-frame xyz inside ``low_dim``, checked; None stays None."""
+    if low_dim_position is None:
+        return None
+    start, stop = (int(i) for i in low_dim_position)
+    if stop - start != 3 or start < 0:
+        raise ValueError(f"{owner}: low_dim_position must span 3 values, got {low_dim_position!r}")
+    return start, stop
+
+
+def low_dim_with_position(owner: str, td: TensorDictBase, key: NestedKey, low_dim_position: tuple) -> Tensor:
+    """The batch's ``low_dim``, checked to hold the ``(start, stop)`` slice."""
+    if key not in td.keys(include_nested=True):
+        raise ValueError(f"{owner}: low_dim_position is set but {key!r} is missing")
+    low_dim = td.get(key)
+    if low_dim.shape[-1] < low_dim_position[1]:
+        raise ValueError(f"{owner}: {key!r} has {low_dim.shape[-1]} values, low_dim_position needs {low_dim_position[1]}")
+    return low_dim
+
+
+def target_pose(owner: str, td: TensorDictBase, action_key: tuple, bounds: Tensor, voxel_size: int,
+                resolution: float) -> tuple[Tensor, Tensor]:
+    """The batch's target position (B, 3) and wxyz quaternion (B, 4): the continuous ones
+    where the batch has them, else the centres of ``trans_idx`` and ``rot_idx``."""
+    keys = td.keys(include_nested=True)
+    key = lambda name: (*action_key, name)  # noqa: E731
+    if key("position") in keys:
+        position = td.get(key("position")).to(torch.float32)
+    elif key("trans_idx") in keys:
+        position = voxel_index_to_point(td.get(key("trans_idx")), bounds, voxel_size)
+    else:
+        raise ValueError(f"{owner}: missing key {key('position')} (or {key('trans_idx')})")
+    if key("quaternion") in keys:
+        quaternion = td.get(key("quaternion")).to(torch.float32)
+    elif key("rot_idx") in keys:
+        quaternion = bins_to_quaternion(td.get(key("rot_idx")), resolution)
+    else:
+        raise ValueError(f"{owner}: missing key {key('quaternion')} (or {key('rot_idx')})")
+    return position, quaternion
+
+
 class SE3Augmentation:
     """Callable on a batch TensorDict (batch size (B,)); returns a new TensorDict.
 
@@ -91,12 +132,7 @@ class SE3Augmentation:
         self.action_key = action_key if isinstance(action_key, tuple) else (action_key,)
         self.generator = generator
         self.low_dim_key = low_dim_key
-        if low_dim_position is not None:
-            start, stop = (int(i) for i in low_dim_position)
-            if stop - start != 3 or start < 0:
-                raise ValueError(f"SE3Augmentation: low_dim_position must span 3 values, got {low_dim_position!r}")
-            low_dim_position = (start, stop)
-        self.low_dim_position = low_dim_position
+        self.low_dim_position = position_slice("SE3Augmentation", low_dim_position)
 
     def _akey(self, name: str) -> tuple:
         return (*self.action_key, name)
@@ -112,20 +148,7 @@ class SE3Augmentation:
         return yaw, u * self.translation_fraction * extent
 
     def _target_pose(self, td: TensorDictBase) -> tuple[Tensor, Tensor]:
-        keys = td.keys(include_nested=True)
-        if self._akey("position") in keys:
-            position = td.get(self._akey("position")).to(torch.float32)
-        elif self._akey("trans_idx") in keys:
-            position = voxel_index_to_point(td.get(self._akey("trans_idx")), self.bounds, self.voxel_size)
-        else:
-            raise ValueError(f"SE3Augmentation: missing key {self._akey('position')} (or {self._akey('trans_idx')})")
-        if self._akey("quaternion") in keys:
-            quaternion = td.get(self._akey("quaternion")).to(torch.float32)
-        elif self._akey("rot_idx") in keys:
-            quaternion = bins_to_quaternion(td.get(self._akey("rot_idx")), self.resolution)
-        else:
-            raise ValueError(f"SE3Augmentation: missing key {self._akey('quaternion')} (or {self._akey('rot_idx')})")
-        return position, quaternion
+        return target_pose("SE3Augmentation", td, self.action_key, self.bounds, self.voxel_size, self.resolution)
 
     def __call__(self, td: TensorDictBase) -> TensorDictBase:
         if self.points_key not in td.keys(include_nested=True):
@@ -176,13 +199,8 @@ class SE3Augmentation:
         out.set(self._akey("trans_idx"), point_to_voxel_index(new_position, self.bounds, self.voxel_size))
         out.set(self._akey("rot_idx"), quaternion_to_bins(new_quaternion, self.resolution))
         if self.low_dim_position is not None:
-            if self.low_dim_key not in td.keys(include_nested=True):
-                raise ValueError(f"SE3Augmentation: low_dim_position is set but {self.low_dim_key!r} is missing")
-            low_dim = td.get(self.low_dim_key)
+            low_dim = low_dim_with_position("SE3Augmentation", td, self.low_dim_key, self.low_dim_position)
             start, stop = self.low_dim_position
-            if low_dim.shape[-1] < stop:
-                raise ValueError(f"SE3Augmentation: {self.low_dim_key!r} has {low_dim.shape[-1]} values, "
-                                 f"low_dim_position needs {stop}")
             hand = low_dim[:, start:stop].to(torch.float32)
             moved_hand = torch.einsum("bij,bj->bi", rot, hand - centre) + centre + shift
             new_low_dim = low_dim.clone()

@@ -33,6 +33,7 @@ from ..files import DataFileError, load_tensors, save_described
 from .averaging import WeightAverage
 from .checkpoint import policy_state
 from ..objectives.augmentation import SE3Augmentation
+from ..objectives.mirror import MirrorAugmentation
 
 
 @dataclass
@@ -56,6 +57,9 @@ class TrainConfig:
     #: without it; docs/results.md): the skills' yaws vary little, and a rotated scene asks
     #: the network to read the rotation off the whole cloud. Translation only by default.
     max_yaw_deg: float = 0.0
+    #: the chance that a sample is reflected left-to-right, with "left" and "right" swapped in
+    #: its instruction (imanip.objectives.mirror; independent of ``augment``); 0: never
+    mirror: float = 0.0
     #: where ManiSkillEnv's low_dim keeps the end-effector xyz (moved with the scene); None: nowhere
     low_dim_position: Optional[tuple] = TCP_SLICE
     log_every: int = 25
@@ -76,6 +80,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: optimizer must be adam, adamw or sgd, got {self.optimizer!r}")
         if self.schedule not in ("cosine", "constant"):
             raise ValueError(f"TrainConfig: schedule must be cosine or constant, got {self.schedule!r}")
+        if not 0.0 <= self.mirror <= 1.0:
+            raise ValueError(f"TrainConfig: mirror is a probability in [0, 1], got {self.mirror!r}")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(f"TrainConfig: ema_decay must lie in (0, 1) or be None, got {self.ema_decay!r}")
 
@@ -190,6 +196,14 @@ class StageTrainer:
                 low_dim_position=config.low_dim_position
                 if config.low_dim_position and cfg.proprio_dim >= config.low_dim_position[1] else None,
             )
+        self.mirror_generator = torch.Generator().manual_seed(dist_utils.rank_seed(config.seed) + 3)
+        self.mirror = None
+        if config.mirror > 0:
+            self.mirror = MirrorAugmentation(
+                self.bounds, self.voxel_size, probability=config.mirror, generator=self.mirror_generator,
+                low_dim_position=config.low_dim_position
+                if config.low_dim_position and cfg.proprio_dim >= config.low_dim_position[1] else None,
+            )
         self.step = 0
         self.history: list[float] = []
 
@@ -219,7 +233,8 @@ class StageTrainer:
 
     # -- state ----------------------------------------------------------------------------
     def _rank_state(self) -> dict:
-        return dict(sampler=self.sampler.state_dict(), aug_generator=self.aug_generator.get_state(), rng=_rng_state())
+        return dict(sampler=self.sampler.state_dict(), aug_generator=self.aug_generator.get_state(),
+                    mirror_generator=self.mirror_generator.get_state(), rng=_rng_state())
 
     def state_dict(self) -> dict:
         """The resumable state (a collective call when distributed: every rank must call it)."""
@@ -263,6 +278,8 @@ class StageTrainer:
         own = ranks[dist_utils.rank()]
         self.sampler.load_state_dict(own["sampler"])
         self.aug_generator.set_state(own["aug_generator"])
+        if "mirror_generator" in own:  # checkpoints from before the mirror augmentation lack it
+            self.mirror_generator.set_state(own["mirror_generator"])
         _set_rng_state(own["rng"])
 
     def averaged(self):
@@ -301,6 +318,8 @@ class StageTrainer:
     # -- loop -----------------------------------------------------------------------------
     def train_step(self) -> dict:
         batch = to_policy_batch(self.sampler.sample(self.local_batch), self.bounds, self.voxel_size)
+        if self.mirror is not None:
+            batch = self.mirror(batch)
         if self.augmentation is not None:
             batch = self.augmentation(batch)
         terms = {}
