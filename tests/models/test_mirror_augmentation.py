@@ -7,7 +7,7 @@ from tensordict import NonTensorStack, TensorDict
 
 from imanip.models import normalize_quaternion, point_to_voxel_index, quaternion_to_bins, quaternion_to_matrix
 from imanip.models.rotation import quaternion_to_euler_xyz
-from imanip.objectives.mirror import MirrorAugmentation, mirror_quaternion, swap_words
+from imanip.objectives.mirror import MirrorAugmentation, mirror_quaternion, nearer_twin, swap_words
 
 V = 32
 M = torch.diag(torch.tensor([1.0, -1.0, 1.0]))
@@ -39,6 +39,30 @@ def test_the_reflected_orientation_is_m_r_m():
     e, e_mirrored = quaternion_to_euler_xyz(q), quaternion_to_euler_xyz(mirror_quaternion(q))
     wrap = lambda a: torch.atan2(torch.sin(a), torch.cos(a))  # noqa: E731
     assert torch.allclose(wrap(e_mirrored - e * torch.tensor([-1.0, 1.0, -1.0])), torch.zeros_like(e), atol=1e-4)
+
+
+def _down(yaw_deg):
+    """The tool pointing down (its z axis along -z), turned by ``yaw_deg`` about the world z."""
+    half = torch.deg2rad(torch.tensor(yaw_deg)) / 2
+    yaw = torch.stack([torch.cos(half), torch.zeros(()), torch.zeros(()), torch.sin(half)])
+    from imanip.models.rotation import quaternion_multiply
+
+    return quaternion_multiply(yaw, torch.tensor([0.0, 1.0, 0.0, 0.0]))
+
+
+def test_the_reflected_grasp_keeps_the_experts_half_circle_of_yaws():
+    # an expert grasping at yaw 100 (its convention: 90..180); the reflected grasp is the
+    # same gripper at -100 or, half a turn about its approach axis, at 80: the latter is kept
+    q = _down(100.0)[None]
+    reflected = mirror_quaternion(q)
+    kept = nearer_twin(reflected, q)
+    r = quaternion_to_matrix(kept)[0]
+    assert torch.allclose(r[:, 2], torch.tensor([0.0, 0.0, -1.0]), atol=1e-5)  # still pointing down
+    assert torch.allclose(r, quaternion_to_matrix(_down(80.0)[None])[0], atol=1e-5)
+    # the fingers span the reflected line either way: the two differ by the half turn only
+    twin = quaternion_to_matrix(reflected)[0]
+    assert torch.allclose(r[:, 1], -twin[:, 1], atol=1e-5) and torch.allclose(r[:, 2], twin[:, 2], atol=1e-5)
+    assert torch.allclose(nearer_twin(q, q), q)
 
 
 def test_words_that_name_a_side_swap_and_no_others():
@@ -91,6 +115,8 @@ def test_a_share_of_the_samples_is_reflected_the_rest_kept_exactly():
 def test_bad_settings_are_named():
     with pytest.raises(ValueError, match="probability must lie in"):
         MirrorAugmentation(BOUNDS, V, probability=1.5)
+    with pytest.raises(ValueError, match="symmetry_axis must be a non-zero 3-vector"):
+        MirrorAugmentation(BOUNDS, V, symmetry_axis=(0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="low_dim_position must span 3"):
         MirrorAugmentation(BOUNDS, V, low_dim_position=(0, 2))
     with pytest.raises(ValueError, match="missing key"):

@@ -6,7 +6,12 @@ another layout: the same skill with its objects on the other side. The reflectio
 the points, the target position and the end-effector position inside ``low_dim``; the
 target orientation becomes ``M R M`` (``M`` the reflection), the proper rotation of a
 gripper that looks like the reflected one, since a parallel gripper is symmetric under
-the reflection of its own finger axis. Words that name a side swap (``"left"`` and
+the reflection of its own finger axis. A parallel gripper is also the same gripper turned
+half a turn about its approach axis, and an expert keeps to one of the two (its grasp
+yaws in one half-circle): of ``M R M`` and its half-turned twin the reflection keeps the
+one nearer the original orientation, so a reflected demo speaks the expert's convention
+(without it, the reflected meat_off_grill grasps sat 150 degrees from every real one, in
+bins no demo uses). Words that name a side swap (``"left"`` and
 ``"right"`` by default), so "turn the left tap" reflected reads "turn the right tap".
 
 Unlike the SE(3) augmentation's shifts, a reflection keeps where things lie relative to
@@ -27,7 +32,7 @@ from tensordict import NonTensorStack, TensorDictBase
 from tensordict.utils import NestedKey
 
 from ..data.batches import instruction_list
-from ..models.rotation import DEFAULT_RESOLUTION, normalize_quaternion, quaternion_to_bins
+from ..models.rotation import DEFAULT_RESOLUTION, normalize_quaternion, quaternion_multiply, quaternion_to_bins
 from ..models.voxelizer import BoundsLike, as_bounds, point_to_voxel_index
 from .augmentation import low_dim_with_position, position_slice, target_pose
 
@@ -37,6 +42,16 @@ DEFAULT_SWAPS = (("left", "right"),)
 def mirror_quaternion(q: torch.Tensor) -> torch.Tensor:
     """wxyz (..., 4) of ``R`` -> wxyz of ``M R M``, ``M`` the reflection ``y -> -y``."""
     return q * q.new_tensor([1.0, -1.0, 1.0, -1.0])
+
+
+def nearer_twin(q: torch.Tensor, reference: torch.Tensor, axis=(0.0, 0.0, 1.0)) -> torch.Tensor:
+    """Of ``q`` and ``q`` turned half a turn about its own ``axis`` (wxyz, (..., 4)), the one
+    nearer ``reference``: the same pose of a gripper symmetric under that half turn."""
+    half_turn = q.new_tensor([0.0, *axis])
+    half_turn = half_turn / half_turn.norm()
+    twin = quaternion_multiply(q, half_turn.expand_as(q))
+    closer = (twin * reference).sum(-1).abs() > (q * reference).sum(-1).abs()
+    return torch.where(closer[..., None], twin, q)
 
 
 def swap_words(text: str, swaps: Sequence[tuple[str, str]] = DEFAULT_SWAPS) -> str:
@@ -59,6 +74,8 @@ class MirrorAugmentation:
         voxel_size: V, to recompute ``trans_idx``.
         probability: the chance that a sample is reflected.
         swaps: word pairs exchanged in a reflected sample's instruction.
+        symmetry_axis: the gripper's approach axis in its own frame (the Panda tool's z),
+            about which a half turn leaves it the same; None: keep ``M R M`` as it is.
         low_dim_position: ``(start, stop)`` of the world-frame end-effector xyz inside
             ``low_dim`` (``ManiSkillEnv``'s layout), reflected with the scene; None: untouched.
         generator: a ``torch.Generator`` for reproducible draws.
@@ -69,7 +86,8 @@ class MirrorAugmentation:
     """
 
     def __init__(self, bounds: BoundsLike, voxel_size: int, *, probability: float = 0.5,
-                 swaps: Sequence[tuple[str, str]] = DEFAULT_SWAPS, low_dim_position: Optional[tuple] = None,
+                 swaps: Sequence[tuple[str, str]] = DEFAULT_SWAPS, symmetry_axis=(0.0, 0.0, 1.0),
+                 low_dim_position: Optional[tuple] = None,
                  generator: Optional[torch.Generator] = None, resolution: float = DEFAULT_RESOLUTION,
                  points_key: NestedKey = ("obs", "points"), low_dim_key: NestedKey = ("obs", "low_dim")):
         if not 0.0 <= float(probability) <= 1.0:
@@ -78,6 +96,9 @@ class MirrorAugmentation:
         self.voxel_size = int(voxel_size)
         self.probability = float(probability)
         self.swaps = tuple((str(a), str(b)) for a, b in swaps)
+        self.symmetry_axis = None if symmetry_axis is None else tuple(float(x) for x in symmetry_axis)
+        if self.symmetry_axis is not None and (len(self.symmetry_axis) != 3 or not any(self.symmetry_axis)):
+            raise ValueError(f"MirrorAugmentation: symmetry_axis must be a non-zero 3-vector, got {symmetry_axis!r}")
         self.low_dim_position = position_slice("MirrorAugmentation", low_dim_position)
         self.generator = generator
         self.resolution = resolution
@@ -125,7 +146,10 @@ class MirrorAugmentation:
                                            self.resolution)
         new_position = self._reflect_y(position, chosen)
         q = normalize_quaternion(quaternion)
-        new_q = torch.where(chosen[:, None].to(q.device), normalize_quaternion(mirror_quaternion(q)), q)
+        reflected = normalize_quaternion(mirror_quaternion(q))
+        if self.symmetry_axis is not None:
+            reflected = nearer_twin(reflected, q, self.symmetry_axis)
+        new_q = torch.where(chosen[:, None].to(q.device), reflected, q)
         out.set(("action", "position"), new_position)
         out.set(("action", "quaternion"), new_q)
         out.set(("action", "trans_idx"), point_to_voxel_index(new_position, self.bounds, self.voxel_size))
