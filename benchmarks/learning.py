@@ -30,7 +30,12 @@ Demos are recorded once into ``--data-dir`` (the experiments' cache layout) unle
 ``--data`` names dataset folders. ``--set key=value`` overrides a ``PolicyConfig`` field
 (``--set conv_norm=none --set proprio_to_heads=false --set head_norm=false --set
 local_features=false --set language_film=false`` is PerAct's own architecture; ``--max-yaw-deg 45`` its yaw
-augmentation). With ``--checkpoint PATH`` the run is resumable (``--resume``), and
+augmentation). ``--mirror P`` reflects that share of the samples left-to-right with the
+instruction's sides swapped (:mod:`imanip.objectives.mirror`); ``--variation-order
+cycled`` records seed ``s`` in variation ``s % count``; ``--ema DECAY`` evaluates and saves
+the moving average of the weights (:mod:`imanip.training.averaging`), with the raw
+weights' held-out keyframe match beside it under ``raw`` (and their closed loop with
+``--raw-episodes N``). With ``--checkpoint PATH`` the run is resumable (``--resume``), and
 ``--stop-at N`` ends a call at step N on the full run's schedule (A/B tests that continue
 the better arm).
 """
