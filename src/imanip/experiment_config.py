@@ -151,8 +151,6 @@ class ExperimentConfig:
         for key in ("per_keyframe", "prompt_length", "extend_dim", "distill_weight", "memory_fraction", "selector"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
-        if self.variation_order not in ("drawn", "cycled"):
-            raise ValueError(f"variation_order {self.variation_order!r}: choose drawn or cycled")
         if self.freeze is not None:
             out["freeze"] = self.freeze if "," not in self.freeze else tuple(self.freeze.split(","))
         return out

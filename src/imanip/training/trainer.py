@@ -187,22 +187,21 @@ class StageTrainer:
             # Built after growth and freezing: DDP reduces exactly the parameters that
             # require gradients now, so frozen groups cost no communication.
             self.ddp = DistributedDataParallel(module.policy, find_unused_parameters=config.find_unused_parameters)
+        # A PerAct-style low_dim (4 values) holds no hand position to move.
+        hand_slice = (config.low_dim_position
+                      if config.low_dim_position and cfg.proprio_dim >= config.low_dim_position[1] else None)
         self.augmentation = None
         if config.augment:
             self.augmentation = SE3Augmentation(
                 self.bounds, self.voxel_size, translation_fraction=config.translation_fraction,
-                max_yaw_deg=config.max_yaw_deg, generator=self.aug_generator,
-                # A PerAct-style low_dim (4 values) holds no hand position to move.
-                low_dim_position=config.low_dim_position
-                if config.low_dim_position and cfg.proprio_dim >= config.low_dim_position[1] else None,
+                max_yaw_deg=config.max_yaw_deg, generator=self.aug_generator, low_dim_position=hand_slice,
             )
         self.mirror_generator = torch.Generator().manual_seed(dist_utils.rank_seed(config.seed) + 3)
         self.mirror = None
         if config.mirror > 0:
             self.mirror = MirrorAugmentation(
                 self.bounds, self.voxel_size, probability=config.mirror, generator=self.mirror_generator,
-                low_dim_position=config.low_dim_position
-                if config.low_dim_position and cfg.proprio_dim >= config.low_dim_position[1] else None,
+                low_dim_position=hand_slice,
             )
         self.step = 0
         self.history: list[float] = []
