@@ -35,7 +35,8 @@ instruction's sides swapped (:mod:`imanip.objectives.mirror`); ``--variation-ord
 cycled`` records seed ``s`` in variation ``s % count``; ``--ema DECAY`` evaluates and saves
 the moving average of the weights (:mod:`imanip.training.averaging`), with the raw
 weights' held-out keyframe match beside it under ``raw`` (and their closed loop with
-``--raw-episodes N``). With ``--checkpoint PATH`` the run is resumable (``--resume``), and
+``--raw-episodes N``); ``--trans-sigma S`` / ``--rot-sigma S`` train the translation and
+rotation heads on Gaussian targets of S voxels / bins (:mod:`imanip.objectives.soft_targets`). With ``--checkpoint PATH`` the run is resumable (``--resume``), and
 ``--stop-at N`` ends a call at step N on the full run's schedule (A/B tests that continue
 the better arm).
 """
@@ -187,6 +188,10 @@ def main(argv=None) -> int:
                    help="evaluate and save the moving average of the weights with this decay (e.g. 0.999)")
     p.add_argument("--raw-episodes", type=int, default=0,
                    help="with --ema, also run this many closed-loop episodes per skill on the last raw weights")
+    p.add_argument("--trans-sigma", type=float, default=0.0,
+                   help="Gaussian translation targets of this many voxels (0: one-hot, as PerAct)")
+    p.add_argument("--rot-sigma", type=float, default=0.0,
+                   help="Gaussian rotation targets of this many bins, wrapped (0: one-hot)")
     p.add_argument("--no-augment", action="store_true")
     p.add_argument("--max-yaw-deg", type=float, default=0.0, help="SE(3) augmentation yaw range in degrees (PerAct: 45)")
     p.add_argument("--translation-fraction", type=float, default=0.125, help="SE(3) augmentation's shift, of the bounds")
@@ -239,7 +244,7 @@ def main(argv=None) -> int:
     )
     curve, evals = [], []
     trainer = StageTrainer(
-        module, [KeyframeActionLoss(module)],
+        module, [KeyframeActionLoss(module, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma)],
         KeyframeBatches.from_datasets(train_sets, seed=args.seed, balance=args.balance, keyframe_share=args.keyframe_share,
                                        arrival_radius=args.arrival_radius),
         cfg,

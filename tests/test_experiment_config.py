@@ -23,6 +23,8 @@ from imanip.experiment_config import EXPERIMENT_KEYS, ExperimentConfig, coerce
     (dict(mirror=1.5), r"mirror must lie in \[0, 1\]"),
     (dict(variation_order="balanced"), "variation_order 'balanced': choose drawn or cycled"),
     (dict(candidates=0), "candidates must be >= 1"),
+    (dict(trans_sigma=-0.5), r"trans_sigma must be >= 0 \(voxels"),
+    (dict(rot_sigma=float("nan")), r"rot_sigma must be >= 0 \(bins"),
 ])
 def test_every_wrong_name_or_range_is_refused_with_what_is_allowed(change, message):
     with pytest.raises(ValueError, match=message):

@@ -228,7 +228,8 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                     continue
             train = TrainConfig(
                 steps=cfg.steps, batch_size=cfg.batch_size, lr=cfg.lr, warmup_steps=cfg.warmup_steps,
-                augment=cfg.augment, mirror=cfg.mirror, seed=int(seed),
+                augment=cfg.augment, mirror=cfg.mirror, trans_sigma=cfg.trans_sigma, rot_sigma=cfg.rot_sigma,
+                seed=int(seed),
             )
             lcfg = LearnerConfig(train=train, base_steps=cfg.base_steps, policy=cfg.policy, seed=int(seed),
                                  base_policy=cfg.base_policy, keyframe_share=cfg.keyframe_share,

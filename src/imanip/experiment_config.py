@@ -52,6 +52,10 @@ class ExperimentConfig:
     #: the share of training samples reflected left-to-right, "left"/"right" swapped in
     #: their instruction (imanip.objectives.mirror); 0: none
     mirror: float = 0.0
+    #: Gaussian targets of the translation head (voxels) and the rotation head (bins);
+    #: 0: one-hot (imanip.objectives.soft_targets)
+    trans_sigma: float = 0.0
+    rot_sigma: float = 0.0
     episodes: int = 25
     max_keyframes: int = 25
     #: closed-loop fallback decoding over this many ranked keyframes (1: greedy, as PerAct;
@@ -108,6 +112,10 @@ class ExperimentConfig:
                 raise ValueError(f"{key} must be >= {low}, got {value}")
         if not 0.0 <= self.mirror <= 1.0:
             raise ValueError(f"mirror must lie in [0, 1] (a share of the samples), got {self.mirror}")
+        for key in ("trans_sigma", "rot_sigma"):
+            if not float(getattr(self, key)) >= 0.0:
+                raise ValueError(f"{key} must be >= 0 ({'voxels' if key == 'trans_sigma' else 'bins'}; 0: one-hot), "
+                                 f"got {getattr(self, key)}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if not self.seeds or any(not isinstance(s, int) for s in self.seeds):

@@ -213,3 +213,23 @@ def test_a_methods_regulariser_is_trained_from_the_first_incremental_stage(datas
     names = {name for name, _, _ in logger.scalars}
     assert f"stage0/{term}" not in names, "nothing to regularise towards in the base stage"
     assert f"stage1/{term}" in names, f"{method} trained stage 1 without its {term}"
+
+
+def test_the_stage_loss_trains_on_the_configured_soft_targets(datasets, tmp_path, monkeypatch):
+    import imanip.continual.learner as learner_module
+    from imanip.objectives import KeyframeActionLoss
+
+    built = []
+
+    class Spy(KeyframeActionLoss):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            built.append((self.trans_sigma, self.rot_sigma))
+
+    monkeypatch.setattr(learner_module, "KeyframeActionLoss", Spy)
+    train = TrainConfig(steps=2, batch_size=2, warmup_steps=1, checkpoint_every=1, progress=False,
+                        trans_sigma=1.5, rot_sigma=0.5)
+    scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
+    ContinualLearner(scenario, preset("finetune"), datasets, offline_evaluator(datasets), tmp_path,
+                     LearnerConfig(train=train, stats_batch=4), log=lambda *_: None).run()
+    assert built == [(1.5, 0.5), (1.5, 0.5)]  # one stage loss per stage

@@ -234,7 +234,7 @@ class ContinualLearner:
                                                    arrival_radius=self.config.arrival_radius)
             for p in self.plugins:
                 source = p.batch_source(ctx, source)
-            losses = [KeyframeActionLoss(module)] + [loss for p in self.plugins for loss in p.losses(ctx)]
+            losses = [KeyframeActionLoss(module, trans_sigma=cfg.trans_sigma, rot_sigma=cfg.rot_sigma)] + [loss for p in self.plugins for loss in p.losses(ctx)]
             stage_dir = self.out / f"stage_{stage.index}"
             trainer = StageTrainer(module, losses, source, cfg, checkpoint=stage_dir / "trainer.pt",
                                    logger=self.logger, tag=f"stage{stage.index}")

@@ -14,6 +14,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from ..models.voxelizer import flat_voxel_index, gather_voxels, voxel_offset
+from .soft_targets import circular_bin_target, voxel_target
 
 
 class KeyframeActionLoss(LossModule):
@@ -40,6 +41,12 @@ class KeyframeActionLoss(LossModule):
     metrics: ``acc_trans``, ``acc_rot`` (all three bins right), ``acc_rot_axis``,
     ``acc_grip``, ``acc_collision``. With ``reduction="none"`` the losses are per
     sample (B,), e.g. to rank demonstrations by their action loss.
+
+    ``trans_sigma`` (voxels) and ``rot_sigma`` (bins) > 0 replace the one-hot targets of
+    the translation and rotation heads by Gaussians around the label
+    (:mod:`imanip.objectives.soft_targets`); the losses are then cross-entropies against
+    those distributions (their floor is the target's entropy, not 0). 0, the default,
+    is PerAct's one-hot loss.
 
     The actor is used as it is (not copied into functional parameters), so it can
     grow (``extend``, ``add_prompts``) and be frozen group by group after the loss was
@@ -87,12 +94,19 @@ class KeyframeActionLoss(LossModule):
         offset_weight: float = 1.0,
         bounds=None,
         reduction: Optional[str] = None,
+        trans_sigma: float = 0.0,
+        rot_sigma: float = 0.0,
     ):
         reduction = "mean" if reduction is None else reduction
         if reduction not in ("mean", "sum", "none"):
             raise ValueError(f"KeyframeActionLoss: reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
+        for name, sigma in (("trans_sigma", trans_sigma), ("rot_sigma", rot_sigma)):
+            if not float(sigma) >= 0.0:
+                raise ValueError(f"KeyframeActionLoss: {name} must be >= 0 (0: one-hot targets), got {sigma!r}")
         super().__init__()
         self.actor_network = actor_network
+        self.trans_sigma = float(trans_sigma)
+        self.rot_sigma = float(rot_sigma)
         self.weights = {"trans": trans_weight, "rot": rot_weight, "grip": grip_weight, "collision": collision_weight,
                         "offset": offset_weight}
         if bounds is None:
@@ -191,9 +205,17 @@ class KeyframeActionLoss(LossModule):
 
         trans_flat = trans.reshape(b, -1).float()
         trans_target = flat_voxel_index(trans_idx, v)
-        loss_trans = F.cross_entropy(trans_flat, trans_target, reduction="none")
+        if self.trans_sigma > 0:
+            loss_trans = F.cross_entropy(trans_flat, voxel_target(trans_idx, v, self.trans_sigma), reduction="none")
+        else:
+            loss_trans = F.cross_entropy(trans_flat, trans_target, reduction="none")
         rot = rot.float()
-        loss_rot = F.cross_entropy(rot.reshape(b * 3, -1), rot_idx.reshape(-1), reduction="none").view(b, 3).sum(-1)
+        bins = rot.shape[-1]
+        if self.rot_sigma > 0:
+            rot_target = circular_bin_target(rot_idx.reshape(-1), bins, self.rot_sigma)
+        else:
+            rot_target = rot_idx.reshape(-1)
+        loss_rot = F.cross_entropy(rot.reshape(b * 3, -1), rot_target, reduction="none").view(b, 3).sum(-1)
         loss_grip = F.cross_entropy(grip.float(), grip_t, reduction="none")
         loss_coll = F.cross_entropy(collision.float(), coll_t, reduction="none")
         loss_offset = self._offset_loss(td, trans_idx, v) if k.offset in td.keys(include_nested=True) else trans_flat.new_zeros(b)

@@ -60,6 +60,11 @@ class TrainConfig:
     #: the chance that a sample is reflected left-to-right, with "left" and "right" swapped in
     #: its instruction (imanip.objectives.mirror; independent of ``augment``); 0: never
     mirror: float = 0.0
+    #: Gaussian targets for the translation (voxels) and rotation (bins) heads, read by the
+    #: callers that build the stage's KeyframeActionLoss (imanip.objectives.soft_targets);
+    #: 0: one-hot, as PerAct
+    trans_sigma: float = 0.0
+    rot_sigma: float = 0.0
     #: where ManiSkillEnv's low_dim keeps the end-effector xyz (moved with the scene); None: nowhere
     low_dim_position: Optional[tuple] = TCP_SLICE
     log_every: int = 25
@@ -82,6 +87,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: schedule must be cosine or constant, got {self.schedule!r}")
         if not 0.0 <= self.mirror <= 1.0:
             raise ValueError(f"TrainConfig: mirror is a probability in [0, 1], got {self.mirror!r}")
+        for key in ("trans_sigma", "rot_sigma"):
+            if not float(getattr(self, key)) >= 0.0:
+                raise ValueError(f"TrainConfig: {key} must be >= 0 (0: one-hot targets), got {getattr(self, key)!r}")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(f"TrainConfig: ema_decay must lie in (0, 1) or be None, got {self.ema_decay!r}")
 
