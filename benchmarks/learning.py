@@ -51,6 +51,8 @@ import sys
 import time
 from pathlib import Path
 
+from imanip.data.choices import VARIATION_ORDERS
+
 HEADS = ("loss_trans", "loss_rot", "loss_grip", "loss_collision", "loss_offset")
 
 
@@ -166,7 +168,7 @@ def main(argv=None) -> int:
     p.add_argument("--demos", type=int, default=0, help="train on the first N demos of each skill (0: all)")
     p.add_argument("--variations-per-scene", type=int, default=1,
                    help="record each training scene in this many variations (same layout, other instruction)")
-    p.add_argument("--variation-order", default="drawn", choices=("drawn", "cycled"),
+    p.add_argument("--variation-order", default="drawn", choices=VARIATION_ORDERS,
                    help="each training scene's variation: the one its seed draws, or seed %% count")
     p.add_argument("--recovery", type=int, default=0,
                    help="record with this many recovery detours per keyframe (imanip.data.recovery; 0: none)")

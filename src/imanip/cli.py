@@ -10,6 +10,8 @@ import json
 import sys
 from pathlib import Path
 
+from .data.choices import KEYFRAME_SOURCES, VARIATION_ORDERS
+
 
 def _fail(command: str, exc: BaseException) -> int:
     """One line naming the command and the problem; exit 2 when the simulator cannot run, else 1."""
@@ -344,7 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace the dataset already in --out")
     p.add_argument("--seed", type=_count(0), default=0, help="first seed; later attempts use the next seeds")
     p.add_argument("--augment-every", type=_count(0), default=10, help="demo-augmentation stride in frames (0: off)")
-    p.add_argument("--keyframes", choices=["waypoints", "heuristic"], default="waypoints",
+    p.add_argument("--keyframes", choices=KEYFRAME_SOURCES, default="waypoints",
                    help="keyframe labels: the expert's commanded waypoints, or PerAct's discovery on the dense trajectory")
     p.add_argument("--workers", type=_count(1), default=1, help="processes attempting seeds side by side (same demos)")
     p.add_argument("--variations-per-scene", type=_count(1), default=1,
@@ -352,7 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recovery", type=_count(0), default=0, metavar="N",
                    help="also store N recovery states per keyframe: the tool 3-6 cm off the keyframe, labelled "
                         "with it (DART-style; 0: none)")
-    p.add_argument("--variation-order", choices=["drawn", "cycled"], default="drawn",
+    p.add_argument("--variation-order", choices=VARIATION_ORDERS, default="drawn",
                    help="each scene's variation: the one its seed draws, or seed %% count (every variation named)")
     p.add_argument("--trajectory", default=None, metavar="FILE.h5",
                    help="also write the demos in ManiSkill's trajectory format (FILE.h5 + FILE.json)")

@@ -18,6 +18,7 @@ from typing import Optional
 
 from .continual.methods import PRESETS
 from .continual.plugins import freeze_groups
+from .data.choices import VARIATION_ORDERS
 from .data.selectors import SELECTORS
 from .models.factory import SIZES
 
@@ -99,8 +100,8 @@ class ExperimentConfig:
             raise ValueError(f"scenario {self.scenario!r}: expected the form Bn-kNm (e.g. B5-5N1)")
         if self.selector not in (None, "none") and self.selector not in SELECTORS:
             raise ValueError(f"selector {self.selector!r}: choose one of {sorted(SELECTORS)} or none")
-        if self.variation_order not in ("drawn", "cycled"):
-            raise ValueError(f"variation_order {self.variation_order!r}: choose drawn or cycled")
+        if self.variation_order not in VARIATION_ORDERS:
+            raise ValueError(f"variation_order {self.variation_order!r}: choose {' or '.join(VARIATION_ORDERS)}")
         if self.freeze is not None:
             freeze_groups(self.freeze if "," not in self.freeze else tuple(self.freeze.split(",")))
         for key, low in (("demos", 1), ("variations_per_scene", 1), ("recovery", 0), ("steps", 0), ("base_steps", 0), ("batch_size", 1), ("warmup_steps", 0),

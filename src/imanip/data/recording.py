@@ -23,6 +23,7 @@ from ..models.rotation import quaternion_to_bins
 from ..models.voxelizer import point_to_voxel_index
 from ..observation import low_dim_vector, timestep_feature
 from ..registry import skills
+from .choices import KEYFRAME_SOURCES, VARIATION_ORDERS
 from .keyframes import discover_keyframes, merge_static_keyframes
 from .recovery import RECOVERY_KEY, RecoveryConfig, detours
 from .maniskill_format import env_info, episode_record
@@ -114,9 +115,6 @@ def keyframes_of(traj: DenseTrajectory, n_arm: int = 7, delta: float = STOPPING_
     return merge_static_keyframes(keys, a["tcp_position"], a["tcp_quaternion"], a["gripper_open"])
 
 
-KEYFRAME_SOURCES = ("waypoints", "heuristic")
-#: how a demo's variation is chosen: the one its seed draws, or seed % count
-VARIATION_ORDERS = ("drawn", "cycled")
 
 
 def keyframe_targets(traj: DenseTrajectory, source: str = "waypoints", n_arm: int = 7):

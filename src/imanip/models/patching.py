@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 
 
@@ -23,7 +24,16 @@ class PatchEmbed3d(nn.Module):
             raise ValueError(
                 f"PatchEmbed3d: grid sides {tuple(x.shape[-3:])} must be multiples of the patch size {self.patch_size}"
             )
-        return self.act(self.proj(x)).flatten(2).transpose(1, 2)
+        if x.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
+            # torch 2.13's CPU bf16 convolution with kernel = stride = 4 (or 8) on 16 or 24
+            # input channels returns wrong values (relative error 1.2 against float64; its
+            # gradients are right), on AMX Xeons; the cpu size's patch embedding is exactly
+            # that shape. In float32 it is exact and costs little (one strided conv).
+            with torch.autocast("cpu", enabled=False):
+                y = self.proj(x.float())
+        else:
+            y = self.proj(x)
+        return self.act(y).flatten(2).transpose(1, 2)
 
 
 def tokens_to_grid(tokens: Tensor, side: int) -> Tensor:
