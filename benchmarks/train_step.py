@@ -26,7 +26,7 @@ import torch
 from tensordict import TensorDict
 
 from imanip.models import PolicyConfig, TokenEmbeddingLanguageEncoder, VoxelPolicy, VoxelPolicyModule, Voxelizer
-from imanip.models.autocast import autocast_dtype
+from imanip.models.autocast import autocast_dtype, cpu_has_native_bf16
 from imanip.models.voxel_encoder import GroupNorm3d
 from imanip.objectives import KeyframeActionLoss, SE3Augmentation
 
@@ -121,6 +121,7 @@ def bench_cpu(seconds: float, **overrides) -> dict:
         "config": "cpu",
         "autocast": cfg.autocast,
         "autocast_here": str(autocast_dtype(cfg.autocast, torch.device("cpu"))),
+        "cpu_native_bf16": cpu_has_native_bf16(),
         "optimizer": opt_name,
         "params": sum(p.numel() for p in policy.parameters()),
         "points_per_sample": POINTS,

@@ -47,7 +47,7 @@ def test_auto_autocast_follows_the_device(monkeypatch):
     monkeypatch.setattr(ac, "cpu_has_native_bf16", lambda: False)
     assert ac.autocast_dtype("auto", cpu) is None
     monkeypatch.setattr(ac, "cpu_has_native_bf16", lambda: True)
-    assert ac.autocast_dtype("auto", cpu) == torch.bfloat16
+    assert ac.autocast_dtype("auto", cpu) is None  # bf16 did not ground the instruction (autocast.py)
     assert ac.autocast_dtype("bfloat16", cpu) == torch.bfloat16 and ac.autocast_dtype(None, cpu) is None
 
 

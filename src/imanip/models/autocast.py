@@ -1,9 +1,13 @@
 """Which reduced precision a forward pass runs in, by what the device does fast.
 
-bf16 autocast pays on CPUs with native bf16 (AVX512-BF16, AMX) and on recent GPUs; on a
-CPU without it, oneDNN emulates bf16 and a training step of the ``cpu`` model ran 2.4x
-slower than in float32 (0.54 vs 1.30 steps/s at batch 4 on an AVX512 Xeon without
-AVX512-BF16; ``benchmarks/train_step.py``). ``"auto"`` picks per device.
+On a CPU without native bf16, oneDNN emulates it and a training step of the ``cpu`` model
+ran 2.4x slower than in float32 (0.54 vs 1.30 steps/s at batch 4; ``benchmarks/train_step.py``).
+On a CPU with it (AVX512-BF16, AMX) bf16 runs twice as fast, but it does not learn the
+same: the ``cpu`` policy could not tell one scene's two instructions apart in 400 steps
+under bf16 autocast and could in float32 (``tests/training/test_ground_instruction_pair.py``;
+the instruction enters as small scales and shifts of large features, below bf16's 2^-8
+resolution at first; docs/results.md). So ``"auto"`` is float32 on every CPU and bf16 (or
+fp16) on GPUs; ``"bfloat16"`` asks for bf16 on a CPU too, for speed.
 """
 
 from __future__ import annotations
@@ -34,6 +38,4 @@ def autocast_dtype(name: Optional[str], device: torch.device) -> Optional[torch.
         return DTYPES[name]
     if device.type == "cuda":
         return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
-    if device.type == "cpu" and cpu_has_native_bf16():
-        return torch.bfloat16
     return None

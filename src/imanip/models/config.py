@@ -12,8 +12,9 @@ size turns on: the sub-voxel offset head and the instruction's short routes
   ``im_channels * 2``); 512 is the width of the CLIP tokens they are projected from.
 * :meth:`PolicyConfig.cpu` - the size that trains on two CPU cores: a 32^3 grid, 4^3
   patches (512 tokens), 128 x 128 latents, depth 6, 4 x 32 latent heads, the offline
-  token-embedding language encoder, bf16 autocast where the device computes bf16 natively (``autocast="auto"``),
-  and the instruction's short routes (``language_film``).
+  token-embedding language encoder, float32 on CPUs and bf16 autocast on GPUs (``autocast="auto"``;
+  bf16 on a CPU did not ground the instruction, :mod:`imanip.models.autocast`), and the
+  instruction's short routes (``language_film``).
 
 Four choices differ from PerAct in both sizes, each for a reason measured on the ``cpu``
 size (docs/results.md, ``benchmarks/learning.py``; the ``paper`` size could not be trained
