@@ -36,7 +36,8 @@ cycled`` records seed ``s`` in variation ``s % count``; ``--ema DECAY`` evaluate
 the moving average of the weights (:mod:`imanip.training.averaging`), with the raw
 weights' held-out keyframe match beside it under ``raw`` (and their closed loop with
 ``--raw-episodes N``); ``--trans-sigma S`` / ``--rot-sigma S`` train the translation and
-rotation heads on Gaussian targets of S voxels / bins (:mod:`imanip.objectives.soft_targets`). With ``--checkpoint PATH`` the run is resumable (``--resume``), and
+rotation heads on Gaussian targets of S voxels / bins (:mod:`imanip.objectives.soft_targets`).
+With ``--checkpoint PATH`` the run is resumable (``--resume``), and
 ``--stop-at N`` ends a call at step N on the full run's schedule (A/B tests that continue
 the better arm).
 """

@@ -115,8 +115,6 @@ def keyframes_of(traj: DenseTrajectory, n_arm: int = 7, delta: float = STOPPING_
     return merge_static_keyframes(keys, a["tcp_position"], a["tcp_quaternion"], a["gripper_open"])
 
 
-
-
 def keyframe_targets(traj: DenseTrajectory, source: str = "waypoints", n_arm: int = 7):
     """Keyframe frames and the action each one stands for.
 

@@ -14,7 +14,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from ..models.voxelizer import flat_voxel_index, gather_voxels, voxel_offset
-from .soft_targets import circular_bin_target, voxel_target
+from .soft_targets import check_sigma, circular_bin_target, voxel_target
 
 
 class KeyframeActionLoss(LossModule):
@@ -100,13 +100,11 @@ class KeyframeActionLoss(LossModule):
         reduction = "mean" if reduction is None else reduction
         if reduction not in ("mean", "sum", "none"):
             raise ValueError(f"KeyframeActionLoss: reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
-        for name, sigma in (("trans_sigma", trans_sigma), ("rot_sigma", rot_sigma)):
-            if not float(sigma) >= 0.0:
-                raise ValueError(f"KeyframeActionLoss: {name} must be >= 0 (0: one-hot targets), got {sigma!r}")
+        trans_sigma = check_sigma(trans_sigma, "KeyframeActionLoss: trans_sigma")
+        rot_sigma = check_sigma(rot_sigma, "KeyframeActionLoss: rot_sigma")
         super().__init__()
         self.actor_network = actor_network
-        self.trans_sigma = float(trans_sigma)
-        self.rot_sigma = float(rot_sigma)
+        self.trans_sigma, self.rot_sigma = trans_sigma, rot_sigma
         self.weights = {"trans": trans_weight, "rot": rot_weight, "grip": grip_weight, "collision": collision_weight,
                         "offset": offset_weight}
         if bounds is None:

@@ -14,10 +14,11 @@ import torch
 from ..models.voxelizer import flat_voxel_index
 
 
-def _check_sigma(sigma: float, what: str) -> float:
+def check_sigma(sigma: float, what: str) -> float:
+    """``sigma`` as a float, or a ValueError naming ``what`` for a negative or NaN one."""
     sigma = float(sigma)
     if not sigma >= 0.0:  # also rejects NaN
-        raise ValueError(f"{what}: sigma must be >= 0 (0: one-hot), got {sigma!r}")
+        raise ValueError(f"{what} must be >= 0 (0: one-hot targets), got {sigma!r}")
     return sigma
 
 
@@ -33,7 +34,7 @@ def voxel_target(trans_idx: torch.Tensor, v: int, sigma: float) -> torch.Tensor:
     """(B, v**3) distribution over the flattened grid (flattened as ``flat_voxel_index``:
     x slowest, z fastest): a separable Gaussian of ``sigma`` voxels around each
     (B, 3) index, normalised to sum to one."""
-    sigma = _check_sigma(sigma, "voxel_target")
+    sigma = check_sigma(sigma, "voxel_target: sigma")
     if trans_idx.dim() != 2 or trans_idx.shape[-1] != 3:
         raise ValueError(f"voxel_target: trans_idx must be (B, 3), got {tuple(trans_idx.shape)}")
     b = trans_idx.shape[0]
@@ -49,7 +50,7 @@ def circular_bin_target(rot_idx: torch.Tensor, bins: int, sigma: float) -> torch
     """(..., bins) distribution over Euler-angle bins: a Gaussian of ``sigma`` bins around
     each index in ``rot_idx`` (...), wrapped around the circle (bin 0 neighbours the
     last), normalised to sum to one."""
-    sigma = _check_sigma(sigma, "circular_bin_target")
+    sigma = check_sigma(sigma, "circular_bin_target: sigma")
     if sigma == 0.0:
         return torch.nn.functional.one_hot(rot_idx.long(), bins).float()
     cells = torch.arange(bins, device=rot_idx.device, dtype=torch.float32)

@@ -34,6 +34,7 @@ from .averaging import WeightAverage
 from .checkpoint import policy_state
 from ..objectives.augmentation import SE3Augmentation
 from ..objectives.mirror import MirrorAugmentation
+from ..objectives.soft_targets import check_sigma
 
 
 @dataclass
@@ -88,8 +89,7 @@ class TrainConfig:
         if not 0.0 <= self.mirror <= 1.0:
             raise ValueError(f"TrainConfig: mirror is a probability in [0, 1], got {self.mirror!r}")
         for key in ("trans_sigma", "rot_sigma"):
-            if not float(getattr(self, key)) >= 0.0:
-                raise ValueError(f"TrainConfig: {key} must be >= 0 (0: one-hot targets), got {getattr(self, key)!r}")
+            check_sigma(getattr(self, key), f"TrainConfig: {key}")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(f"TrainConfig: ema_decay must lie in (0, 1) or be None, got {self.ema_decay!r}")
 
