@@ -72,6 +72,7 @@ def test_a_checkpoint_of_another_shape_is_named(capsys, tmp_path, policy_file):
 
 def test_out_of_range_values(capsys, policy_file, tmp_path):
     fails(capsys, ["eval", str(policy_file), "--episodes", "0"], "--episodes", ">= 1", code=2)
+    fails(capsys, ["eval", str(policy_file), "--seed-base", "-1"], "--seed-base", ">= 0", code=2)
     fails(capsys, ["train", "--data", "x", "--out", str(tmp_path), "--lr", "nan"], "--lr", code=2)
     fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "-3", "--out", str(tmp_path)], "--episodes", code=2)
 

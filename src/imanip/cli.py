@@ -211,7 +211,7 @@ def _cmd_eval(args) -> int:
     from tqdm import tqdm
 
     from .doctor import SimulatorUnavailable
-    from .evaluation import evaluate_skills
+    from .evaluation import EVAL_SEED_BASE, evaluate_skills
     from .training.checkpoint import load_policy
 
     try:
@@ -232,6 +232,7 @@ def _cmd_eval(args) -> int:
         results = evaluate_skills(
             module, skills, args.episodes, max_keyframes=args.max_keyframes, video_dir=args.video, progress=progress,
             workers=args.workers, videos=args.videos, candidates=args.candidates,
+            seed_base=EVAL_SEED_BASE if args.seed_base is None else args.seed_base,
         )
     except SimulatorUnavailable as exc:
         return _fail("eval", exc)
@@ -248,10 +249,19 @@ def _cmd_eval(args) -> int:
               + "  failures")
         for skill, r in results.items():
             print(f"{skill:<18} {r['success']:>8.2f} {r['episodes']:>9} {r['seconds_per_episode']:>10.2f}"
-                  + (f" {r['fallbacks']:>9}" if fallbacks else "") + f"  {r['failures'] or '-'}")
+                  + (f" {r['fallbacks']:>9}" if fallbacks else "") + f"  {r['failures'] or '-'}"
+                  + _by_variation(r["by_variation"]))
         mean = sum(r["success"] for r in results.values()) / len(results)
-        print(f"{'mean':<18} {mean:>8.2f}   ({seconds} s in all)")
+        print(f"{'mean':<18} {mean:>8.2f}   ({seconds} s in all; seeds {next(iter(results.values()))['seed_base']} on)")
     return 0
+
+
+def _by_variation(counts, most: int = 4) -> str:
+    """``"  by variation 7/13 4/12"`` for a skill with a few variations (a long list of
+    1/1 and 0/1 reads as noise), else ""."""
+    if not 1 < len(counts) <= most:
+        return ""
+    return "  by variation " + " ".join(f"{c['successes']}/{c['episodes']}" for c in counts)
 
 
 def _cmd_run(args) -> int:
@@ -407,6 +417,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fallback decoding: replace a greedy keyframe that is unreachable, repeats the one just "
                         "reached or closes a cycle by the best of the next K-1 ranked alternatives "
                         "(default 1: greedy only)")
+    p.add_argument("--seed-base", type=_count(0), default=None, metavar="N",
+                   help="episode i runs on seed N + i and asks for variation i %% count (default: the evaluation's "
+                        "fixed seeds, disjoint from the demos'; N + 1 pairs each seed with the other variation)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("run", help="run a recipe (an experiment composed in Python)")

@@ -101,6 +101,10 @@ def test_a_policy_that_repeats_one_keyframe_is_stopped_as_stuck(simulator, monke
 
     r = open_drawer_episode(monkeypatch, hover, max_keyframes=10)
     assert r["failures"] == {"stuck": 1}, r
+    # open_drawer's three drawers: the one episode asked for the first
+    assert r["per_episode_variation"] == [0] and r["seed_base"] == rollout.EVAL_SEED_BASE
+    assert r["by_variation"] == [dict(successes=0, episodes=1), dict(successes=0, episodes=0),
+                                 dict(successes=0, episodes=0)], r["by_variation"]
     # it ends long before max_keyframes: the first move may still shift the hand by a few
     # millimetres, then two identical moves, and the third identical prediction stops it
     assert rollout.STUCK_REPEATS - 1 <= r["keyframes_mean"] <= rollout.STUCK_REPEATS
@@ -239,3 +243,22 @@ def test_dead_ends_are_repeats_of_the_reached_keyframe_cycles_and_unreachable_po
     assert not dead_end(env, b, [], reached=True)
     env.ok = False
     assert dead_end(env, b, [], reached=True)
+
+
+def test_episodes_pair_seeds_and_variations_from_the_seed_base(monkeypatch):
+    from types import SimpleNamespace
+
+    from imanip.evaluation import rollout
+
+    asked = []
+
+    def episode(module, env, seed, variation, **kwargs):
+        asked.append((seed, variation))
+        return variation == 1, 3, "" if variation == 1 else "stuck", None
+
+    monkeypatch.setattr(rollout, "_episode_env", lambda *a, **k: SimpleNamespace(close=lambda: None))
+    monkeypatch.setattr(rollout, "run_episode", episode)
+    out = evaluate_skills(make_policy("cpu"), ["turn_tap"], episodes=5, workers=1, seed_base=7)["turn_tap"]
+    assert asked == [(7, 0), (8, 1), (9, 0), (10, 1), (11, 0)]
+    assert out["by_variation"] == [dict(successes=0, episodes=3), dict(successes=2, episodes=2)]
+    assert out["per_episode_variation"] == [0, 1, 0, 1, 0] and out["seed_base"] == 7

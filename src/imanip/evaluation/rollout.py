@@ -274,6 +274,11 @@ def evaluate_skills(
 ) -> dict:
     """Success per skill: ``{skill: {"success": rate, "successes": k, "episodes": n, ...}}``.
 
+    Episode ``i`` runs on seed ``seed_base + i`` and asks for variation ``i % count``;
+    ``by_variation`` counts successes and episodes per variation. Another ``seed_base``
+    evaluates on other scenes (one more pairs every seed with the other variation of a
+    two-variation skill, which tells a hard layout from a hard instruction).
+
     ``video_dir``: film the first ``videos`` episodes of each skill (all when None) at the
     control rate, captioned (:mod:`imanip.evaluation.video`); their paths are listed under
     ``"videos"``.
@@ -318,6 +323,7 @@ def evaluate_skills(
     results = {}
     for skill, rows in per_skill.items():
         rows.sort()
+        count = suite().skill_class(skill).num_variations()
         failures: dict = {}
         for _, ok, _, reason, _, _, _ in rows:
             if not ok:
@@ -333,6 +339,12 @@ def evaluate_skills(
             per_episode_reason=[r[3] for r in rows],
             videos=[r[5] for r in rows if r[5]],
             fallbacks=sum(r[6] for r in rows),
+            # episode i asks for variation i % count (see _episode_row): a policy that reads
+            # its instruction succeeds about as often in each
+            per_episode_variation=[r[0] % count for r in rows],
+            by_variation=[dict(successes=sum(r[1] for r in rows if r[0] % count == v),
+                               episodes=sum(1 for r in rows if r[0] % count == v)) for v in range(count)],
+            seed_base=int(seed_base),
         )
     results["_seconds"] = round(time.perf_counter() - t0, 2)
     return results
