@@ -195,6 +195,11 @@ def main(argv=None) -> int:
                    help="Gaussian translation targets of this many voxels (0: one-hot, as PerAct)")
     p.add_argument("--rot-sigma", type=float, default=0.0,
                    help="Gaussian rotation targets of this many bins, wrapped (0: one-hot)")
+    p.add_argument("--instruction-contrast", type=float, default=0.0, metavar="WEIGHT",
+                   help="weight of the instruction contrast (imanip.objectives.instruction_contrast: the target's "
+                        "unlikelihood under another instruction of the skill); 0: off")
+    p.add_argument("--contrast-samples", type=int, default=0,
+                   help="contrast at most this many samples of each batch (0: all)")
     p.add_argument("--no-augment", action="store_true")
     p.add_argument("--max-yaw-deg", type=float, default=0.0, help="SE(3) augmentation yaw range in degrees (PerAct: 45)")
     p.add_argument("--translation-fraction", type=float, default=0.125, help="SE(3) augmentation's shift, of the bounds")
@@ -246,8 +251,21 @@ def main(argv=None) -> int:
         mirror=args.mirror,
     )
     curve, evals = [], []
+    losses = [KeyframeActionLoss(module, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma)]
+    if args.instruction_contrast:
+        from imanip.objectives.instruction_contrast import InstructionContrastLoss, alternative_instructions
+
+        used: dict = {}
+        for d in train_sets:
+            used.setdefault(d.skill, []).extend(d.instructions_for(d.data.get("episode").reshape(-1)))
+        try:
+            losses.append(InstructionContrastLoss(
+                module, alternative_instructions(used), weight=args.instruction_contrast, trans_sigma=args.trans_sigma,
+                samples=args.contrast_samples or None, seed=args.seed))
+        except ValueError as err:
+            raise SystemExit(f"learning.py: --instruction-contrast: {err}") from None
     trainer = StageTrainer(
-        module, [KeyframeActionLoss(module, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma)],
+        module, losses,
         KeyframeBatches.from_datasets(train_sets, seed=args.seed, balance=args.balance, keyframe_share=args.keyframe_share,
                                        arrival_radius=args.arrival_radius),
         cfg,
@@ -314,7 +332,7 @@ def main(argv=None) -> int:
         window.append(scalars)
         if trainer.step % args.log_every == 0 or trainer.step == cfg.steps:
             row = dict(step=trainer.step, train_s=round(train_s, 1))
-            for key in ("loss",) + HEADS + ("grad_norm",):
+            for key in ("loss",) + HEADS + ("loss_contrast", "contrast_p", "grad_norm"):
                 values = [w[key] for w in window if key in w]
                 if values:
                     row[key] = round(sum(values) / len(values), 4)

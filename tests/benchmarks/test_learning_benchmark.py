@@ -90,3 +90,22 @@ def _raw_after(bench, data, tmp_path):
             "--save", str(tmp_path / "raw.pt")]
     assert bench.main(args) == 0
     return load_policy(tmp_path / "raw.pt")[0].policy.state_dict()
+
+
+@pytest.mark.slow
+def test_instruction_contrast_is_trained_and_logged(tmp_path, capsys):
+    bench = _bench()
+    one = _toy(tmp_path)
+    with pytest.raises(SystemExit, match="--instruction-contrast: .*nothing to contrast"):
+        bench.main(["--data", str(one), "--steps", "2", "--no-augment", "--threads", "1", "--instruction-contrast", "1"])
+    # a second set of the same skill asked for with another instruction
+    other = synthetic_dataset(n=8, seed=1)
+    other.meta["instructions"] = ["undo the toy task"]
+    other.data["is_keyframe_obs"] = torch.arange(8) < 4
+    other = other.save(tmp_path / "other")
+    args = ["--data", str(one), str(other), "--steps", "2", "--log-every", "2", "--no-augment", "--threads", "1",
+            "--instruction-contrast", "0.5", "--contrast-samples", "2"]
+    assert bench.main(args) == 0
+    row = _lines(capsys)[-1]["curve"][0]
+    # logged beside the heads; untrained, the swapped forward spreads its mass over the 32^3 voxels
+    assert 0 <= row["loss_contrast"] < 0.01 and 0 <= row["contrast_p"] < 0.01

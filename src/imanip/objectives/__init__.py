@@ -2,5 +2,6 @@
 
 from .action_loss import KeyframeActionLoss
 from .augmentation import SE3Augmentation, yaw_matrix
+from .instruction_contrast import InstructionContrastLoss, alternative_instructions
 
-__all__ = ["KeyframeActionLoss", "SE3Augmentation", "yaw_matrix"]
+__all__ = ["InstructionContrastLoss", "KeyframeActionLoss", "SE3Augmentation", "alternative_instructions", "yaw_matrix"]

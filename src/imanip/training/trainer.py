@@ -288,6 +288,9 @@ class StageTrainer:
         if "mirror_generator" in own:  # checkpoints from before the mirror augmentation lack it
             self.mirror_generator.set_state(own["mirror_generator"])
         _set_rng_state(own["rng"])
+        for i, loss in enumerate(self.losses):
+            if f"loss_{i}" in state and hasattr(loss, "load_trainer_state"):
+                loss.load_trainer_state(state[f"loss_{i}"])
 
     def averaged(self):
         """A context in which the module holds the averaged weights (the raw ones without

@@ -1,0 +1,125 @@
+"""Instruction contrast: the demonstrated target should become unlikely under another
+instruction of the same skill.
+
+With one variation per scene, every training layout is seen with one instruction only, so
+the layout alone identifies the demo and its targets: the action loss can be driven to
+zero without reading the instruction, and on a new layout the policy then guesses which
+object is meant. Paired demos (the same layout in two variations) make the instruction
+necessary, at the price of layouts. This loss gets the negative half of a pair for free:
+the same observation with another instruction of its skill (drawn from the instructions
+the skill's demos use) is scored by the policy, and the probability that it still sends
+the tool to the demonstrated target is penalised (unlikelihood, Welleck et al. 2020):
+
+    loss_contrast = weight * mean over samples of -log(1 - p_other(target))
+
+where ``p_other(target)`` is the translation head's probability of the target voxel (or,
+with ``trans_sigma`` > 0, its mass on the same Gaussian the action loss trains towards).
+Where the target does not depend on the instruction (close_jar's lid is grasped whatever
+the jar's colour) the term asks the policy to hold back from it under an instruction that
+names nothing in the scene, which a policy that checks its instruction against the scene
+can do and which never happens in closed loop.
+
+The second forward pass costs about one training step more per contrasted sample;
+``samples`` bounds how many of each batch are contrasted.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Optional, Sequence
+
+import torch
+from tensordict import NonTensorStack, TensorDict, TensorDictBase
+from torchrl.objectives import LossModule
+
+from ..data.batches import instruction_list
+from ..models.voxelizer import flat_voxel_index
+from .soft_targets import check_sigma, voxel_target
+
+
+def alternative_instructions(instructions_by_skill: Mapping[str, Sequence[str]]) -> dict[str, list[str]]:
+    """``{instruction: the other instructions of its skill}`` from each skill's demo
+    instructions; an instruction shared by two skills gets the union of their others."""
+
+    out: dict[str, set] = {}
+    for skill, texts in instructions_by_skill.items():
+        distinct = sorted(set(texts))
+        for t in distinct:
+            out.setdefault(t, set()).update(o for o in distinct if o != t)
+    return {t: sorted(others) for t, others in out.items()}
+
+
+class InstructionContrastLoss(LossModule):
+    """Unlikelihood of the demonstrated target under a swapped instruction (module doc).
+
+    Args:
+        actor_network: the policy module (as :class:`KeyframeActionLoss`'s).
+        alternatives: ``{instruction: [other instructions of its skill]}``
+            (:func:`alternative_instructions`); samples whose instruction has none are
+            left out.
+        weight: the term's weight.
+        trans_sigma: as :class:`KeyframeActionLoss`'s (voxels; 0: the target voxel only).
+        samples: contrast at most this many samples of each batch (the first ones; the
+            batches are shuffled); None: all.
+        seed: the stream the swapped instructions are drawn from (saved with the trainer).
+    """
+
+    def __init__(self, actor_network, alternatives: Mapping[str, Sequence[str]], weight: float = 1.0,
+                 trans_sigma: float = 0.0, samples: Optional[int] = None, seed: int = 0):
+        super().__init__()
+        if not (float(weight) >= 0):
+            raise ValueError(f"InstructionContrastLoss: weight must be >= 0, got {weight!r}")
+        if samples is not None and int(samples) < 1:
+            raise ValueError(f"InstructionContrastLoss: samples must be >= 1 or None, got {samples!r}")
+        self.alternatives = {str(k): [str(t) for t in v] for k, v in alternatives.items()}
+        if not any(self.alternatives.values()):
+            raise ValueError("InstructionContrastLoss: no instruction has an alternative (every skill's demos "
+                             "use one instruction); there is nothing to contrast")
+        self.weight = float(weight)
+        self.trans_sigma = check_sigma(trans_sigma, "InstructionContrastLoss: trans_sigma")
+        self.samples = None if samples is None else int(samples)
+        self.actor_network = actor_network
+        self.generator = torch.Generator().manual_seed(int(seed))
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def trainer_state(self) -> dict:
+        return {"generator": self.generator.get_state()}
+
+    def load_trainer_state(self, state: dict) -> None:
+        self.generator.set_state(state["generator"])
+
+    def _swap(self, texts: list[str]) -> tuple[list[int], list[str]]:
+        rows, swapped = [], []
+        for i, t in enumerate(texts):
+            others = self.alternatives.get(t, [])
+            if not others:
+                continue
+            j = int(torch.randint(len(others), (1,), generator=self.generator))
+            rows.append(i)
+            swapped.append(others[j])
+            if self.samples is not None and len(rows) == self.samples:
+                break
+        return rows, swapped
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        texts = instruction_list(tensordict)
+        rows, swapped = self._swap(texts)
+        if not rows:
+            zero = next(self.actor_network.parameters()).new_zeros(())
+            return TensorDict({"loss_contrast": zero, "contrast_p": zero.detach()}, [])
+        index = torch.tensor(rows)
+        part = tensordict.select("obs", ("action", "trans_idx"))[index]
+        part["instruction"] = NonTensorStack.from_list(swapped)
+        out = self.actor_network(part)
+        trans = out.get(("q", "trans"))
+        b, v = trans.shape[0], trans.shape[1]
+        probs = torch.softmax(trans.reshape(b, -1).float(), dim=-1)
+        trans_idx = out.get(("action", "trans_idx")).round().long()
+        if self.trans_sigma > 0:
+            p = (probs * voxel_target(trans_idx, v, self.trans_sigma)).sum(-1)
+        else:
+            p = probs.gather(1, flat_voxel_index(trans_idx, v)[:, None])[:, 0]
+        # log1p(-p) is -inf at p = 1; the clamp keeps a fitted pair's gradient finite
+        loss = -torch.log1p(-p.clamp(max=1.0 - 1e-6))
+        return TensorDict({"loss_contrast": self.weight * loss.mean(), "contrast_p": p.detach().mean()}, [])
