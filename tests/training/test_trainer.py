@@ -92,3 +92,38 @@ def test_keyframe_share_puts_that_share_of_each_group_on_keyframe_observations()
         KeyframeBatches.from_datasets([ds], keyframe_share=1.5)
     with pytest.raises(ValueError, match="keyframe_share"):
         KeyframeBatches.from_datasets([ds], balance="uniform", keyframe_share=0.5)
+
+
+class _CountingLoss(torch.nn.Module):
+    """A loss term with state of its own (as the instruction contrast's random stream)."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls = 0
+
+    def forward(self, td):
+        from tensordict import TensorDict
+
+        self.calls += 1
+        return TensorDict({"loss_counting": torch.zeros(())}, [])
+
+    def trainer_state(self):
+        return {"calls": self.calls}
+
+    def load_trainer_state(self, state):
+        self.calls = state["calls"]
+
+
+def test_a_resumed_trainer_restores_its_losses_state(tmp_path):
+    def trainer():
+        torch.manual_seed(0)
+        module = make_policy("cpu", seed=0)
+        cfg = TrainConfig(steps=4, batch_size=1, checkpoint_every=2, warmup_steps=1, progress=False)
+        return StageTrainer(module, [KeyframeActionLoss(module), _CountingLoss()],
+                            KeyframeBatches.from_datasets([_synthetic_dataset()]), cfg, checkpoint=tmp_path / "c.pt")
+
+    first = trainer()
+    first.fit(resume=False, stop_after=2)
+    assert first.losses[1].calls == 2
+    again = trainer()
+    assert again.try_resume() and again.losses[1].calls == 2
