@@ -2,6 +2,7 @@
 
 import pytest
 
+from imanip.continual.plugins import InstructionContrast
 from imanip.experiment import method_from
 from imanip.experiment_config import EXPERIMENT_KEYS, ExperimentConfig, coerce
 
@@ -25,6 +26,8 @@ from imanip.experiment_config import EXPERIMENT_KEYS, ExperimentConfig, coerce
     (dict(candidates=0), "candidates must be >= 1"),
     (dict(trans_sigma=-0.5), r"trans_sigma must be >= 0 \(voxels"),
     (dict(rot_sigma=float("nan")), r"rot_sigma must be >= 0 \(bins"),
+    (dict(contrast_weight=-0.5), "contrast_weight must be >= 0"),
+    (dict(contrast_samples=0), "contrast_samples must be >= 1"),
 ])
 def test_every_wrong_name_or_range_is_refused_with_what_is_allowed(change, message):
     with pytest.raises(ValueError, match=message):
@@ -41,6 +44,9 @@ def test_unset_method_options_keep_each_methods_own_and_recipe_keys_travel_along
     assert method_from(tuned, "imanip").option("per_keyframe") == 3
     assert method_from(tuned, "imanip").plugin("distillation") is None
     assert method_from(tuned, "finetune").plugins == (), "a replay option alone does not add replay"
+    contrasted = ExperimentConfig(methods=["finetune"], contrast_weight=0.5, contrast_samples=3)
+    assert method_from(contrasted, "finetune").plugin("instruction_contrast") == InstructionContrast(0.5, 3)
+    assert method_from(ExperimentConfig(contrast_samples=3), "finetune").plugins == ()
 
 
 def test_set_values_are_read_as_the_fields_types():

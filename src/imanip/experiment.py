@@ -153,10 +153,11 @@ def method_from(cfg, name: str):
     ``per_keyframe``) only to the methods that have the plugin; main options switch it on."""
 
     changes = ExperimentConfig.from_dict(cfg).method_options()
-    method = preset(name)
     mains = {c.main_option for c in PLUGINS.values()}
+    # main options first, so the options of a plugin they switch on apply to it too
+    method = preset(name).configure(**{k: v for k, v in changes.items() if k in mains})
     present = method.options()
-    return method.configure(**{k: v for k, v in changes.items() if k in mains or k in present})
+    return method.configure(**{k: v for k, v in changes.items() if k not in mains and k in present})
 
 
 def skill_order(cfg) -> list[str]:

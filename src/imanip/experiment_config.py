@@ -76,6 +76,10 @@ class ExperimentConfig:
     memory_fraction: Optional[float] = None
     selector: Optional[str] = None
     freeze: Optional[str] = None
+    #: the instruction contrast's weight and contrasted samples per batch
+    #: (imanip.objectives.instruction_contrast; a weight switches it on for any method)
+    contrast_weight: Optional[float] = None
+    contrast_samples: Optional[int] = None
     #: share of each keyframe index's draws on its keyframe observations (None: uniform)
     keyframe_share: Optional[float] = None
     #: never draw demo-augmentation frames within this many metres of their target (None: all)
@@ -121,13 +125,13 @@ class ExperimentConfig:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if not self.seeds or any(not isinstance(s, int) for s in self.seeds):
             raise ValueError(f"seeds must be a non-empty list of integers, got {self.seeds}")
-        for key, low in (("per_keyframe", 1), ("prompt_length", 0), ("extend_dim", 0)):
+        for key, low in (("per_keyframe", 1), ("prompt_length", 0), ("extend_dim", 0), ("contrast_samples", 1)):
             value = getattr(self, key)
             if value is not None and value < low:
                 raise ValueError(f"{key} must be >= {low} (or unset), got {value}")
         if self.arrival_radius is not None and not self.arrival_radius > 0:
             raise ValueError(f"arrival_radius must be > 0 metres (or unset), got {self.arrival_radius}")
-        for key in ("distill_weight", "memory_fraction", "keyframe_share"):
+        for key in ("distill_weight", "memory_fraction", "keyframe_share", "contrast_weight"):
             value = getattr(self, key)
             if value is not None and value < 0:
                 raise ValueError(f"{key} must be >= 0 (or unset), got {value}")
@@ -157,7 +161,8 @@ class ExperimentConfig:
     def method_options(self) -> dict:
         """The method options that were set, as ``Method.configure`` takes them."""
         out = {}
-        for key in ("per_keyframe", "prompt_length", "extend_dim", "distill_weight", "memory_fraction", "selector"):
+        for key in ("per_keyframe", "prompt_length", "extend_dim", "distill_weight", "memory_fraction", "selector",
+                    "contrast_weight", "contrast_samples"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
         if self.freeze is not None:

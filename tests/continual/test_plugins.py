@@ -110,3 +110,35 @@ def test_options_are_set_by_name_and_main_options_switch_plugins():
     with pytest.raises(ValueError, match=r"plugin\(s\) \['replay'\] given twice"):
         Method("x", (Replay(), Replay("random")))
     assert m.spec()["plugins"][0] == dict(kind="replay", selector="temporal", per_keyframe=2, memory_fraction=0.5)
+
+
+def test_instruction_contrast_is_a_method_option_over_the_learned_skills_instructions(tmp_path):
+    from imanip.continual.plugins import InstructionContrast, StageContext
+    from imanip.continual.scenario import Stage
+    from imanip.objectives import InstructionContrastLoss
+    from imanip.training.single import make_policy
+
+    m = preset("finetune").configure(contrast_weight=0.5)
+    assert m.plugin("instruction_contrast") == InstructionContrast(0.5)
+    assert m.configure(contrast_samples=4).option("contrast_samples") == 4
+    assert m.configure(contrast_weight=0).plugin("instruction_contrast") is None
+    with pytest.raises(ValueError, match="contrast_samples must be >= 1"):
+        InstructionContrast(contrast_samples=0)
+
+    two = synthetic_dataset(n=8, seed=0, skill="tap")
+    two.data["episode"] = two.data["episode"] + (two.data["keyframe_idx"] >= 2).long()
+    two.meta["instructions"] = ["turn left tap", "turn right tap"]
+    one = synthetic_dataset(n=8, seed=1, skill="jar")
+    notes = []
+
+    def ctx(stage):
+        return StageContext(module=make_policy("cpu"), stage=stage, datasets={"tap": two, "jar": one},
+                            skill_ids={"jar": 0, "tap": 1}, config=None,
+                            train=TrainConfig(steps=1, trans_sigma=1.0, seed=3), out=tmp_path, log=notes.append)
+
+    plugin = InstructionContrast(0.5, contrast_samples=1)
+    assert plugin.losses(ctx(Stage(0, ("jar",), ("jar",)))) == [] and "contrast off" in notes[-1]
+    (loss,) = plugin.losses(ctx(Stage(1, ("tap",), ("jar", "tap"))))
+    assert isinstance(loss, InstructionContrastLoss)
+    assert loss.alternatives["turn left tap"] == ["turn right tap"] and loss.alternatives["do the jar task"] == []
+    assert (loss.weight, loss.samples, loss.trans_sigma) == (0.5, 1, 1.0)

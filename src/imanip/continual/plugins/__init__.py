@@ -6,6 +6,7 @@ subclass of :class:`Plugin` (it need not be registered to be used in a method).
 """
 
 from .base import Plugin, StageContext
+from .contrast import InstructionContrast
 from .distillation import Distillation
 from .ewc import EWC
 from .freezing import FREEZE_POLICIES, Freeze, freeze_groups
@@ -15,9 +16,11 @@ from .lwf import LwF
 from .replay import Replay, sample_stats
 from .teacher import TeacherPlugin, make_teacher
 
-PLUGINS = {cls.kind: cls for cls in (Replay, Prompts, Extension, Freeze, Distillation, LwF, EWC, JointTraining)}
+PLUGINS = {cls.kind: cls for cls in (Replay, Prompts, Extension, Freeze, Distillation, LwF, EWC, JointTraining,
+                                     InstructionContrast)}
 
 __all__ = [
     "Plugin", "StageContext", "TeacherPlugin", "Replay", "Prompts", "Extension", "Freeze", "Distillation", "LwF",
-    "EWC", "JointTraining", "PLUGINS", "FREEZE_POLICIES", "freeze_groups", "make_teacher", "sample_stats",
+    "EWC", "JointTraining", "InstructionContrast", "PLUGINS", "FREEZE_POLICIES", "freeze_groups", "make_teacher",
+    "sample_stats",
 ]
