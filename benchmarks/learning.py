@@ -199,7 +199,8 @@ def main(argv=None) -> int:
                    help="weight of the instruction contrast (imanip.objectives.instruction_contrast: the target's "
                         "unlikelihood under another instruction of the skill); 0: off")
     p.add_argument("--contrast-samples", type=int, default=0,
-                   help="contrast at most this many samples of each batch (0: all)")
+                   help="contrast at most this many samples of each batch (0: all); the curve's contrast_p "
+                        "averages batches that had none as 0")
     p.add_argument("--no-augment", action="store_true")
     p.add_argument("--max-yaw-deg", type=float, default=0.0, help="SE(3) augmentation yaw range in degrees (PerAct: 45)")
     p.add_argument("--translation-fraction", type=float, default=0.125, help="SE(3) augmentation's shift, of the bounds")
@@ -227,6 +228,11 @@ def main(argv=None) -> int:
     p.add_argument("--save", default="", help="write the trained policy here (as imanip train's policy.pt)")
     p.add_argument("--out", default="", help="also write the summary JSON to this file")
     args = p.parse_args(argv)
+    if args.contrast_samples < 0:
+        raise SystemExit(f"learning.py: --contrast-samples must be >= 0 (0: every sample), got {args.contrast_samples}")
+    if args.contrast_samples and not args.instruction_contrast:
+        raise SystemExit("learning.py: --contrast-samples sets how many samples the instruction contrast takes: "
+                         "give --instruction-contrast WEIGHT too")
     if args.raw_episodes and args.ema is None:
         raise SystemExit("learning.py: --raw-episodes compares the raw weights with the average: give --ema too")
 
@@ -261,7 +267,7 @@ def main(argv=None) -> int:
         try:
             losses.append(InstructionContrastLoss(
                 module, alternative_instructions(used), weight=args.instruction_contrast, trans_sigma=args.trans_sigma,
-                samples=args.contrast_samples or None, seed=args.seed))
+                samples=args.contrast_samples or None, seed=args.seed + 4))
         except ValueError as err:
             raise SystemExit(f"learning.py: --instruction-contrast: {err}") from None
     trainer = StageTrainer(
@@ -359,7 +365,7 @@ def main(argv=None) -> int:
         seconds = results.pop("_seconds")
         detail = dict(
             {s: {k: r[k] for k in ("successes", "episodes", "failures", "keyframes_mean", "seconds_per_episode",
-                 "per_episode", "per_episode_reason", "fallbacks") if k in r}
+                 "per_episode", "per_episode_reason", "per_episode_variation", "by_variation", "fallbacks") if k in r}
              for s, r in results.items()}, seconds=seconds)
         return {s: r["success"] for s, r in results.items()}, detail
 

@@ -419,7 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default 1: greedy only)")
     p.add_argument("--seed-base", type=_count(0), default=None, metavar="N",
                    help="episode i runs on seed N + i and asks for variation i %% count (default: the evaluation's "
-                        "fixed seeds, disjoint from the demos'; N + 1 pairs each seed with the other variation)")
+                        "fixed seeds, disjoint from the demos'; N + 1 pairs each seed of a two-variation skill with "
+                        "the other variation)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("run", help="run a recipe (an experiment composed in Python)")

@@ -149,8 +149,10 @@ def make_logger(kind: str, out: Path, name: str):
 def method_from(cfg, name: str):
     """The preset ``name`` with the experiment's method options applied (checked now, not mid-run).
 
-    An experiment's options apply to every method it runs: a plugin's own options (say
-    ``per_keyframe``) only to the methods that have the plugin; main options switch it on."""
+    An experiment's options apply to every method it runs: main options switch their
+    plugin on (or off); a plugin's own options (say ``per_keyframe``) apply to the methods
+    that have the plugin once the main options are applied, so ``selector`` on finetune
+    brings ``per_keyframe`` along, while ``per_keyframe`` alone adds no replay."""
 
     changes = ExperimentConfig.from_dict(cfg).method_options()
     mains = {c.main_option for c in PLUGINS.values()}

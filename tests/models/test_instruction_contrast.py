@@ -36,7 +36,7 @@ def test_the_swapped_forward_scores_the_target_under_the_other_instruction():
     td = _pair_batch()
     loss = InstructionContrastLoss(module, alternative_instructions({"turn_tap": TAP}))
     with torch.no_grad():
-        out = loss(td.clone())
+        out = loss(td)
         # the probability it penalises is the one a forward with the instructions swapped gives
         swapped = td.clone()
         swapped["instruction"] = TAP[::-1]
@@ -60,9 +60,12 @@ def test_samples_without_an_alternative_are_left_out_and_samples_bounds_the_work
     assert calls == [1]
     InstructionContrastLoss(module, alternative_instructions({"turn_tap": TAP}), samples=1)(td.clone())
     assert calls == [1, 1]
+    # nothing to contrast: the second forward still runs, weighted 0 (under DDP every rank
+    # must run as many forwards as the others)
     td["instruction"] = ["push it", "push it"]
     out = InstructionContrastLoss(module, only_left)(td.clone())
-    assert calls == [1, 1] and out["loss_contrast"] == 0
+    assert calls == [1, 1, 1] and out["loss_contrast"] == 0 and out["contrast_p"] == 0
+    out["loss_contrast"].backward()
 
 
 def test_training_on_a_pair_with_the_contrast_makes_each_target_depend_on_its_instruction():
@@ -126,3 +129,54 @@ def test_bad_settings_are_named(kwargs, needle):
 def test_a_single_instruction_everywhere_is_refused():
     with pytest.raises(ValueError, match="nothing to contrast"):
         InstructionContrastLoss(_module(), alternative_instructions({"push": ["push it"]}))
+
+
+class _Logits(torch.nn.Module):
+    """An actor whose translation logits are parameters: the loss's arithmetic, bare."""
+
+    def __init__(self, logits):
+        super().__init__()
+        self.logits = torch.nn.Parameter(logits)
+
+    def forward(self, td):
+        td["q", "trans"] = self.logits.expand(td.batch_size[0], *self.logits.shape[1:])
+        return td
+
+
+def _bare_batch(v=8):
+    from tensordict import TensorDict
+
+    td = TensorDict({"obs": {"x": torch.zeros(1, 1)}, "action": {"trans_idx": torch.tensor([[2, 3, 4]])}}, [1])
+    td["instruction"] = ["turn left tap"]
+    return td
+
+
+def test_a_fitted_target_still_gets_a_gradient_and_near_misses_count_with_a_gaussian():
+    v = 8
+    logits = torch.zeros(1, v, v, v)
+    logits[0, 2, 3, 4] = 40.0  # p = 1 in float32
+    actor = _Logits(logits)
+    out = InstructionContrastLoss(actor, alternative_instructions({"turn_tap": TAP}))(_bare_batch())
+    assert out["contrast_p"] == 1.0 and torch.isfinite(out["loss_contrast"]) and out["loss_contrast"] > 30
+    out["loss_contrast"].backward()
+    assert actor.logits.grad[0, 2, 3, 4] > 0.5  # pushed down, not clamped away
+
+    # all the mass one voxel off the target: nothing one-hot, a share with a Gaussian (0.61 at 1 voxel)
+    off = torch.full((1, v, v, v), -40.0)
+    off[0, 2, 3, 5] = 40.0
+    hard = InstructionContrastLoss(_Logits(off), alternative_instructions({"turn_tap": TAP}))(_bare_batch())
+    soft = InstructionContrastLoss(_Logits(off), alternative_instructions({"turn_tap": TAP}),
+                                   trans_sigma=1.0)(_bare_batch())
+    assert hard["contrast_p"] < 1e-6
+    assert abs(float(soft["contrast_p"]) - float(torch.exp(torch.tensor(-0.5)))) < 1e-4
+
+
+def test_contrasted_rows_are_drawn_among_the_eligible_ones():
+    loss = InstructionContrastLoss(_Logits(torch.zeros(1, 4, 4, 4)), alternative_instructions({"turn_tap": TAP}),
+                                   samples=2, seed=0)
+    texts = ["push it", "turn left tap", "push it"] + ["turn right tap"] * 5
+    draws = [loss._swap(texts) for _ in range(20)]
+    rows = {tuple(r) for r, _ in draws}
+    assert all(len(r) == 2 and 0 not in r and 2 not in r for r in rows)
+    assert len(rows) > 3  # not always the first eligible rows
+    assert all(s == [TAP[1] if texts[i] == TAP[0] else TAP[0] for i in r] for r, s in draws)

@@ -12,15 +12,18 @@ the tool to the demonstrated target is penalised (unlikelihood, Welleck et al. 2
 
     loss_contrast = weight * mean over samples of -log(1 - p_other(target))
 
-where ``p_other(target)`` is the translation head's probability of the target voxel (or,
-with ``trans_sigma`` > 0, its mass on the same Gaussian the action loss trains towards).
-Where the target does not depend on the instruction (close_jar's lid is grasped whatever
-the jar's colour) the term asks the policy to hold back from it under an instruction that
-names nothing in the scene, which a policy that checks its instruction against the scene
-can do and which never happens in closed loop.
+where ``p_other(target)`` is the translation head's probability of the target voxel (with
+``trans_sigma`` > 0: its probabilities weighted by the action loss's Gaussian scaled to 1
+at the target, so near misses count in part).
 
-The second forward pass costs about one training step more per contrasted sample;
-``samples`` bounds how many of each batch are contrasted.
+The penalty is wrong wherever the target does not depend on the instruction: close_jar's
+lid is grasped whatever the jar's colour, and another colour may name the scene's other
+jar, for which grasping the lid is right too. It teaches the policy to check the
+instruction against the scene before it commits to an object, at the price of such
+samples; measured on five skills in docs/results.md ("Instruction contrast").
+
+The second forward pass runs over the contrasted samples only (at most ``samples`` of each
+batch, drawn at random among those whose instruction has an alternative).
 """
 
 from __future__ import annotations
@@ -58,9 +61,10 @@ class InstructionContrastLoss(LossModule):
             left out.
         weight: the term's weight.
         trans_sigma: as :class:`KeyframeActionLoss`'s (voxels; 0: the target voxel only).
-        samples: contrast at most this many samples of each batch (the first ones; the
-            batches are shuffled); None: all.
-        seed: the stream the swapped instructions are drawn from (saved with the trainer).
+        samples: contrast at most this many samples of each batch (drawn at random among
+            the eligible ones); None: all.
+        seed: the stream the rows and the swapped instructions are drawn from (saved with
+            the trainer, per rank).
     """
 
     def __init__(self, actor_network, alternatives: Mapping[str, Sequence[str]], weight: float = 1.0,
@@ -90,36 +94,43 @@ class InstructionContrastLoss(LossModule):
         self.generator.set_state(state["generator"])
 
     def _swap(self, texts: list[str]) -> tuple[list[int], list[str]]:
-        rows, swapped = [], []
-        for i, t in enumerate(texts):
-            others = self.alternatives.get(t, [])
-            if not others:
-                continue
-            j = int(torch.randint(len(others), (1,), generator=self.generator))
-            rows.append(i)
-            swapped.append(others[j])
-            if self.samples is not None and len(rows) == self.samples:
-                break
-        return rows, swapped
+        eligible = [i for i, t in enumerate(texts) if self.alternatives.get(t)]
+        if self.samples is not None and len(eligible) > self.samples:
+            # at random: a mixed batch puts one source's rows first (replay after the new data)
+            pick = torch.randperm(len(eligible), generator=self.generator)[: self.samples]
+            eligible = sorted(eligible[int(j)] for j in pick)
+        swapped = []
+        for i in eligible:
+            others = self.alternatives[texts[i]]
+            swapped.append(others[int(torch.randint(len(others), (1,), generator=self.generator))])
+        return eligible, swapped
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         texts = instruction_list(tensordict)
         rows, swapped = self._swap(texts)
+        # A batch without a contrastable sample still runs the second forward (on its first
+        # row, weighted 0): under DDP every rank must run as many forwards, each one syncs
+        # the buffers.
+        scale = self.weight if rows else 0.0
         if not rows:
-            zero = next(self.actor_network.parameters()).new_zeros(())
-            return TensorDict({"loss_contrast": zero, "contrast_p": zero.detach()}, [])
-        index = torch.tensor(rows)
-        part = tensordict.select("obs", ("action", "trans_idx"))[index]
+            rows, swapped = [0], [texts[0]]
+        part = tensordict.select("obs", ("action", "trans_idx"))[torch.tensor(rows)]
         part["instruction"] = NonTensorStack.from_list(swapped)
         out = self.actor_network(part)
-        trans = out.get(("q", "trans"))
-        b, v = trans.shape[0], trans.shape[1]
-        probs = torch.softmax(trans.reshape(b, -1).float(), dim=-1)
+        logits = out.get(("q", "trans"))
+        b, v = logits.shape[0], logits.shape[1]
+        logits = logits.reshape(b, -1).float()
         trans_idx = out.get(("action", "trans_idx")).round().long()
         if self.trans_sigma > 0:
-            p = (probs * voxel_target(trans_idx, v, self.trans_sigma)).sum(-1)
+            w = voxel_target(trans_idx, v, self.trans_sigma)
+            w = w / w.amax(-1, keepdim=True)
         else:
-            p = probs.gather(1, flat_voxel_index(trans_idx, v)[:, None])[:, 0]
-        # log1p(-p) is -inf at p = 1; the clamp keeps a fitted pair's gradient finite
-        loss = -torch.log1p(-p.clamp(max=1.0 - 1e-6))
-        return TensorDict({"loss_contrast": self.weight * loss.mean(), "contrast_p": p.detach().mean()}, [])
+            w = torch.zeros_like(logits).scatter_(1, flat_voxel_index(trans_idx, v)[:, None], 1.0)
+        # log(1 - p) = logsumexp(logits + log(1 - w)) - logsumexp(logits): exact where p is
+        # near 1 (the case the loss is for), where -log1p(-p) would need a clamp that kills
+        # the gradient
+        log_rest = torch.logsumexp(logits + torch.log1p(-w.clamp(max=1.0)), -1) - torch.logsumexp(logits, -1)
+        p = 1.0 - log_rest.exp()
+        loss = -log_rest
+        return TensorDict({"loss_contrast": scale * loss.mean(),
+                           "contrast_p": (p.detach().mean() if scale else p.new_zeros(()))}, [])

@@ -240,8 +240,11 @@ class StageTrainer:
 
     # -- state ----------------------------------------------------------------------------
     def _rank_state(self) -> dict:
+        # losses with random streams of their own (the instruction contrast) draw per rank
+        losses = {f"loss_{i}": loss.trainer_state() for i, loss in enumerate(self.losses)
+                  if hasattr(loss, "trainer_state")}
         return dict(sampler=self.sampler.state_dict(), aug_generator=self.aug_generator.get_state(),
-                    mirror_generator=self.mirror_generator.get_state(), rng=_rng_state())
+                    mirror_generator=self.mirror_generator.get_state(), rng=_rng_state(), **losses)
 
     def state_dict(self) -> dict:
         """The resumable state (a collective call when distributed: every rank must call it)."""
@@ -258,9 +261,6 @@ class StageTrainer:
             state["ranks"] = dist_utils.gather_objects(self._rank_state())
         if self.average is not None:
             state["average"] = self.average.state_dict()
-        for i, loss in enumerate(self.losses):
-            if hasattr(loss, "trainer_state"):
-                state[f"loss_{i}"] = loss.trainer_state()
         if self.extra_state is not None:
             state["extra"] = self.extra_state()
         return state
@@ -289,8 +289,8 @@ class StageTrainer:
             self.mirror_generator.set_state(own["mirror_generator"])
         _set_rng_state(own["rng"])
         for i, loss in enumerate(self.losses):
-            if f"loss_{i}" in state and hasattr(loss, "load_trainer_state"):
-                loss.load_trainer_state(state[f"loss_{i}"])
+            if f"loss_{i}" in own and hasattr(loss, "load_trainer_state"):
+                loss.load_trainer_state(own[f"loss_{i}"])
 
     def averaged(self):
         """A context in which the module holds the averaged weights (the raw ones without

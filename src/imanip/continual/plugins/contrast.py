@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar, Optional
 
+from ... import distributed as dist_utils
 from ...objectives.instruction_contrast import InstructionContrastLoss, alternative_instructions
 from .base import Plugin, StageContext
 
@@ -17,7 +18,8 @@ class InstructionContrast(Plugin):
     main_option: ClassVar[str] = "contrast_weight"
 
     contrast_weight: float = 1.0
-    #: contrasted samples per batch (each costs about one more forward and backward pass)
+    #: contrasted samples per (per-rank) batch: the second forward and backward pass runs
+    #: over these; None: every sample whose instruction has an alternative
     contrast_samples: Optional[int] = 2
 
     def __post_init__(self):
@@ -29,7 +31,7 @@ class InstructionContrast(Plugin):
     def losses(self, ctx: StageContext) -> list:
         if self.contrast_weight == 0:
             return []
-        # every skill learned so far: replayed samples of old skills are contrasted too
+        # every skill learned so far: replayed samples of old skills can be contrasted too
         used = {}
         for skill in ctx.stage.learned:
             ds = ctx.datasets[skill]
@@ -38,6 +40,7 @@ class InstructionContrast(Plugin):
         if not any(alternatives.values()):
             ctx.log(f"stage {ctx.stage.index}: instruction contrast off (every skill's demos use one instruction)")
             return []
+        # its own stream per rank, apart from the trainer's (+1 augmentation, +2 dropout, +3 mirror)
         return [InstructionContrastLoss(ctx.module, alternatives, weight=self.contrast_weight,
                                         trans_sigma=ctx.train.trans_sigma, samples=self.contrast_samples,
-                                        seed=ctx.seed)]
+                                        seed=dist_utils.rank_seed(ctx.seed) + 4)]
