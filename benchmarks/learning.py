@@ -259,14 +259,11 @@ def main(argv=None) -> int:
     curve, evals = [], []
     losses = [KeyframeActionLoss(module, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma)]
     if args.instruction_contrast:
-        from imanip.objectives.instruction_contrast import InstructionContrastLoss, alternative_instructions
+        from imanip.objectives.instruction_contrast import InstructionContrastLoss, dataset_alternatives
 
-        used: dict = {}
-        for d in train_sets:
-            used.setdefault(d.skill, []).extend(d.instructions_for(d.data.get("episode").reshape(-1)))
         try:
             losses.append(InstructionContrastLoss(
-                module, alternative_instructions(used), weight=args.instruction_contrast, trans_sigma=args.trans_sigma,
+                module, dataset_alternatives(train_sets), weight=args.instruction_contrast, trans_sigma=args.trans_sigma,
                 samples=args.contrast_samples or None, seed=args.seed + 4))
         except ValueError as err:
             raise SystemExit(f"learning.py: --instruction-contrast: {err}") from None

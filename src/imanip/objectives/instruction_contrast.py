@@ -51,6 +51,16 @@ def alternative_instructions(instructions_by_skill: Mapping[str, Sequence[str]])
     return {t: sorted(others) for t, others in out.items()}
 
 
+def dataset_alternatives(datasets) -> dict[str, list[str]]:
+    """:func:`alternative_instructions` over the instructions the datasets' samples use,
+    grouped by each dataset's skill (several datasets of one skill pool theirs)."""
+
+    used: dict = {}
+    for ds in datasets:
+        used.setdefault(ds.skill, []).extend(ds.instructions_for(ds.data.get("episode").reshape(-1)))
+    return alternative_instructions(used)
+
+
 class InstructionContrastLoss(LossModule):
     """Unlikelihood of the demonstrated target under a swapped instruction (module doc).
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import ClassVar, Optional
 
 from ... import distributed as dist_utils
-from ...objectives.instruction_contrast import InstructionContrastLoss, alternative_instructions
+from ...objectives.instruction_contrast import InstructionContrastLoss, dataset_alternatives
 from .base import Plugin, StageContext
 
 
@@ -32,11 +32,7 @@ class InstructionContrast(Plugin):
         if self.contrast_weight == 0:
             return []
         # every skill learned so far: replayed samples of old skills can be contrasted too
-        used = {}
-        for skill in ctx.stage.learned:
-            ds = ctx.datasets[skill]
-            used[skill] = ds.instructions_for(ds.data.get("episode").reshape(-1))
-        alternatives = alternative_instructions(used)
+        alternatives = dataset_alternatives(ctx.datasets[skill] for skill in ctx.stage.learned)
         if not any(alternatives.values()):
             ctx.log(f"stage {ctx.stage.index}: instruction contrast off (every skill's demos use one instruction)")
             return []
