@@ -115,3 +115,33 @@ def test_trajectory_files_that_cannot_be_imported(capsys, tmp_path):
     (tmp_path / "bad.h5").write_bytes(b"not hdf5")
     (tmp_path / "bad.json").write_text("{")
     fails(capsys, ["import-trajectory", str(tmp_path / "bad.h5"), "--out", str(tmp_path / "ds")], "bad.json", "not JSON")
+
+
+def test_several_checkpoints_are_evaluated_as_one_ensemble(capsys, monkeypatch, tmp_path, policy_file):
+    import imanip.evaluation as evaluation
+    from imanip.models.ensemble import PolicyEnsemble
+
+    other = tmp_path / "other.pt"
+    save_policy(make_policy("cpu", seed=1), other, skills=["turn_tap"])
+    seen = {}
+
+    def fake(module, skills, episodes, **kwargs):
+        seen.update(module=module, skills=list(skills))
+        row = dict(success=0.5, successes=1, episodes=2, seconds_per_episode=1.0, failures={}, by_variation=[],
+                   seed_base=kwargs["seed_base"])
+        return {"turn_tap": row, "_seconds": 2.0}
+
+    monkeypatch.setattr(evaluation, "evaluate_skills", fake)
+    assert main(["eval", str(policy_file), str(other), "--episodes", "2", "--json"]) == 0
+    assert isinstance(seen["module"], PolicyEnsemble) and len(seen["module"].members) == 2
+    assert seen["skills"] == ["turn_tap"]
+    assert json.loads(capsys.readouterr().out)["turn_tap"]["success"] == 0.5
+
+
+def test_an_ensemble_of_mismatched_checkpoints_is_refused(capsys, tmp_path, policy_file):
+    coarse = tmp_path / "coarse.pt"
+    save_policy(make_policy("cpu", seed=1, voxel_size=16), coarse, skills=["turn_tap"])
+    fails(capsys, ["eval", str(policy_file), str(coarse)], "member 1", "voxel_size")
+    drawer = tmp_path / "drawer.pt"
+    save_policy(make_policy("cpu", seed=1), drawer, skills=["open_drawer"])
+    fails(capsys, ["eval", str(policy_file), str(drawer)], "different skills", "--skills")

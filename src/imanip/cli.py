@@ -215,10 +215,25 @@ def _cmd_eval(args) -> int:
     from .training.checkpoint import load_policy
 
     try:
-        module, ckpt = load_policy(args.checkpoint)
+        loaded = [load_policy(path) for path in args.checkpoint]
+        if len(loaded) == 1:
+            module = loaded[0][0]
+        else:
+            from .models.ensemble import PolicyEnsemble
+
+            module = PolicyEnsemble([m for m, _ in loaded])
     except (FileNotFoundError, ValueError) as exc:
         return _fail("eval", exc)
-    skills = [s.strip() for s in args.skills.split(",")] if args.skills else list(ckpt.get("skills", []))
+    if args.skills:
+        skills = [s.strip() for s in args.skills.split(",")]
+    else:
+        named = [list(ckpt.get("skills", [])) for _, ckpt in loaded]
+        if any(n != named[0] for n in named[1:]):
+            listing = "; ".join(f"{p}: {','.join(n) or 'none'}" for p, n in zip(args.checkpoint, named))
+            print(f"imanip eval: the checkpoints name different skills ({listing}): say which with --skills",
+                  file=sys.stderr)
+            return 1
+        skills = named[0]
     if not skills:
         print("imanip eval: no --skills given and the checkpoint names none", file=sys.stderr)
         return 1
@@ -403,7 +418,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("eval", help="roll a policy checkpoint out in the simulator")
-    p.add_argument("checkpoint")
+    p.add_argument("checkpoint", nargs="+",
+                   help="a policy file; several act as one ensemble (the mixture of their action distributions)")
     p.add_argument("--skills", default=None, help="comma-separated skill names (default: the checkpoint's)")
     p.add_argument("--episodes", type=_count(1), default=25)
     p.add_argument("--max-keyframes", type=_count(1), default=25)

@@ -6,13 +6,14 @@ language (:mod:`.language`) and proprioception (:mod:`.proprio_encoder`) in the
 Extendable PerceiverIO (:mod:`.perceiver`, :mod:`.attention`, :mod:`.extendable`), and
 decoded into translation, rotation (:mod:`.rotation`), gripper and collision logits
 (:mod:`.decoder`). :mod:`.policy` assembles it; :mod:`.actions` maps keyframes to and
-from the discrete targets.
+from the discrete targets; :mod:`.ensemble` lets several trained policies act as one.
 """
 
 from .actions import Q_KEYS, as_env_action, decode_action, encode_keyframe_action
 from .attention import Attention, FeedForward
 from .config import DEFAULT_SCENE_BOUNDS, PolicyConfig
 from .decoder import ActionDecoder, SpatialSoftmax3d
+from .ensemble import PolicyEnsemble
 from .extendable import ExtendableLinear
 from .language import (
     ClipLanguageEncoder,
@@ -56,6 +57,7 @@ __all__ = [
     "ExtendablePerceiverIO",
     "FeedForward",
     "LanguageEncoder",
+    "PolicyEnsemble",
     "NUM_VOXEL_CHANNELS",
     "PARAMETER_GROUPS",
     "PatchEmbed3d",

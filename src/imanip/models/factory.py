@@ -43,7 +43,18 @@ def make_policy(config: str = "cpu", bounds=None, seed: int = 0, proprio: Option
 
 
 def policy_state(policy) -> dict:
-    """What it takes to rebuild a (possibly grown) policy elsewhere: config, growth log, weights."""
+    """What it takes to rebuild a (possibly grown) policy elsewhere: config, growth log,
+    weights; for a :class:`~imanip.models.ensemble.PolicyEnsemble`, ``{"ensemble": [...]}``
+    of its members' states; for an :class:`~imanip.models.guidance.InstructionGuidance`,
+    ``{"guided": {...}}`` with the wrapped module's state and the guidance's settings."""
+    from .ensemble import PolicyEnsemble
+    from .guidance import InstructionGuidance
+
+    if isinstance(policy, PolicyEnsemble):
+        return dict(ensemble=[policy_state(m) for m in policy.members])
+    if isinstance(policy, InstructionGuidance):
+        return dict(guided=dict(module=policy_state(policy.module), instructions=policy.instructions,
+                                weight=policy.weight, plausibility=policy.plausibility))
     inner = getattr(policy, "policy", policy)
     return dict(
         config=dataclasses.asdict(inner.config),
@@ -72,6 +83,30 @@ def grown_policy(config: dict, growth_log: list, source: str = "policy") -> Voxe
 
 def build_policy(state: dict, source: str = "checkpoint") -> VoxelPolicyModule:
     """The policy ``state`` (from :func:`policy_state`) describes; ``source`` names the file in errors."""
+    if isinstance(state, dict) and "guided" in state:
+        from .guidance import InstructionGuidance
+
+        guided = state["guided"]
+        if not isinstance(guided, dict) or any(k not in guided for k in ("module", "instructions", "weight",
+                                                                         "plausibility")):
+            raise DataFileError(f"{source}: a guided policy state needs module, instructions, weight, plausibility")
+        inner = build_policy(guided["module"], source)
+        try:
+            return InstructionGuidance(inner, guided["instructions"], guided["weight"], guided["plausibility"])
+        except ValueError as exc:
+            raise DataFileError(f"{source}: {exc}") from None
+    if isinstance(state, dict) and "ensemble" in state:
+        from .ensemble import PolicyEnsemble
+
+        members = state["ensemble"]
+        if not isinstance(members, list) or len(members) < 2:
+            raise DataFileError(f"{source}: an ensemble state needs a list of at least two policy states")
+        try:
+            return PolicyEnsemble([build_policy(m, f"{source} (member {i})") for i, m in enumerate(members)]).eval()
+        except ValueError as exc:
+            if isinstance(exc, DataFileError):
+                raise
+            raise DataFileError(f"{source}: {exc}") from None
     if not isinstance(state, dict) or any(k not in state for k in ("config", "growth_log", "state_dict")):
         got = sorted(state) if isinstance(state, dict) else type(state).__name__
         raise DataFileError(f"{source}: not a policy state (needs config, growth_log, state_dict; got {got})")

@@ -1,0 +1,134 @@
+"""Instruction guidance: decode the translation heatmap by what the instruction adds.
+
+A policy trained on one variation per scene reads its instruction weakly: swapping the
+instruction moves few argmaxes, yet the heatmaps under two instructions still differ,
+and the difference points at the object the instruction names. Guidance (as
+classifier-free guidance does for diffusion models, and contrastive decoding for language
+models) scores each voxel by
+
+    log p(v | c) + weight * (log p(v | c) - log p(v))
+
+with ``p(v) = mean over the skill's instructions c' of p(v | c')``, the heatmap the
+policy gives when it does not know which variation is meant. Where every instruction
+agrees (grasping close_jar's lid, whatever the colour) the log-ratio is flat and the
+argmax stays; where they part, the voxel the instruction favours gains. Voxels whose own
+probability is below ``plausibility`` times the best are left out (Li et al. 2023's
+plausibility constraint), so the ratio cannot promote a voxel the policy itself finds
+unlikely. Only the translation head is guided; with ``local_features`` the other heads
+are read at the guided voxel.
+
+The price is one forward pass over all the skill's instructions at every keyframe
+(batched). Evaluation only; the wrapped module may be a policy or an ensemble.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import torch
+from tensordict import NonTensorStack, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from ..data.batches import instruction_list
+from .ensemble import mixture_logits
+from .policy import HEAD_TARGET_KEY
+from .voxelizer import argmax_voxel
+
+
+def skill_instructions(skills: Sequence[str]) -> dict[str, list[str]]:
+    """``{skill: the instruction of each of its variations}`` from the suite."""
+    from ..registry import skills as suite
+
+    out = {}
+    for skill in skills:
+        cls = suite().skill_class(skill)
+        out[skill] = [cls.instruction_for(v) for v in range(cls.num_variations())]
+    return out
+
+
+def instruction_sets(by_skill: Mapping[str, Sequence[str]]) -> dict[str, list[str]]:
+    """``{instruction: every distinct instruction of its skill(s), itself included}``."""
+    out: dict[str, set] = {}
+    for texts in by_skill.values():
+        distinct = set(texts)
+        for t in distinct:
+            out.setdefault(t, set()).update(distinct)
+    return {t: sorted(s) for t, s in out.items()}
+
+
+class InstructionGuidance(TensorDictModuleBase):
+    """``module`` (a policy or :class:`~imanip.models.ensemble.PolicyEnsemble`) with its
+    translation heatmap guided by the instruction (module doc).
+
+    Args:
+        module: what predicts; its reads and writes are this module's.
+        instructions: ``{skill: [instruction of each variation]}``
+            (:func:`skill_instructions`); a sample whose instruction is not among them, or
+            whose skill has one instruction, is decoded unguided.
+        weight: how far the log-ratio moves the heatmap (0: unguided).
+        plausibility: voxels below this share of the best voxel's probability cannot win.
+    """
+
+    def __init__(self, module, instructions: Mapping[str, Sequence[str]], weight: float = 1.0,
+                 plausibility: float = 0.1):
+        super().__init__()
+        if not (isinstance(weight, (int, float)) and math.isfinite(weight) and weight >= 0):
+            raise ValueError(f"InstructionGuidance: weight must be a finite number >= 0, got {weight!r}")
+        if not (isinstance(plausibility, (int, float)) and 0 < plausibility <= 1):
+            raise ValueError(f"InstructionGuidance: plausibility must be in (0, 1], got {plausibility!r}")
+        if isinstance(module, InstructionGuidance):
+            raise ValueError("InstructionGuidance: the module is guided already")
+        self.module = module
+        self.instructions = {str(k): [str(t) for t in v] for k, v in instructions.items()}
+        self.sets = instruction_sets(self.instructions)
+        self.weight, self.plausibility = float(weight), float(plausibility)
+        self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
+        self.q_keys = dict(module.q_keys)
+        self.features_key = module.features_key
+        super().train(False)
+
+    @property
+    def policy(self):
+        return self.module.policy
+
+    def train(self, mode: bool = True):
+        if mode:
+            raise RuntimeError("InstructionGuidance is for evaluation: train the policy it wraps")
+        return super().train(False)
+
+    def _guided_row(self, row: TensorDictBase, text: str) -> TensorDictBase:
+        """One sample (batch of one) -> its outputs with the heatmap guided."""
+        texts = self.sets.get(text, [text])
+        if len(texts) < 2 or self.weight == 0:
+            return self.module(row)
+        copies = row.expand(len(texts)).clone()
+        copies["instruction"] = NonTensorStack.from_list(texts)
+        out = self.module(copies)
+        trans_key = self.q_keys["trans"]
+        logits = out.get(trans_key)
+        own = texts.index(text)
+        v = logits.shape[-1]
+        flat = logits.float().reshape(len(texts), -1).log_softmax(-1)
+        cond = flat[own]
+        marginal = mixture_logits(list(flat), dims=1)
+        guided = cond + self.weight * (cond - marginal)
+        guided = guided.masked_fill(cond < cond.max() + math.log(self.plausibility), float("-inf"))
+        guided = guided.reshape(1, v, v, v)
+        result = out[own: own + 1]
+        if self.policy.config.local_features and HEAD_TARGET_KEY not in row.keys(True):
+            chosen = argmax_voxel(guided)
+            if not torch.equal(chosen, argmax_voxel(logits[own: own + 1])):
+                result = self.module(row.clone(False).set(HEAD_TARGET_KEY, chosen))
+        result.set(trans_key, guided)
+        return result
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        unbatched = td.batch_dims == 0
+        batch = td.unsqueeze(0) if unbatched else td
+        texts = instruction_list(batch)
+        rows = [self._guided_row(batch[i: i + 1], t) for i, t in enumerate(texts)]
+        for key in [*self.q_keys.values(), self.features_key]:
+            value = torch.cat([r.get(key).float() for r in rows])
+            td.set(key, value[0] if unbatched else value)
+        return td
