@@ -145,3 +145,24 @@ def test_an_ensemble_of_mismatched_checkpoints_is_refused(capsys, tmp_path, poli
     drawer = tmp_path / "drawer.pt"
     save_policy(make_policy("cpu", seed=1), drawer, skills=["open_drawer"])
     fails(capsys, ["eval", str(policy_file), str(drawer)], "different skills", "--skills")
+
+
+def test_guidance_wraps_the_policy_and_its_settings_are_checked(capsys, monkeypatch, policy_file):
+    import imanip.evaluation as evaluation
+    from imanip.models.guidance import InstructionGuidance
+
+    seen = {}
+
+    def fake(module, skills, episodes, **kwargs):
+        seen["module"] = module
+        row = dict(success=0.0, successes=0, episodes=1, seconds_per_episode=1.0, failures={}, by_variation=[],
+                   seed_base=kwargs["seed_base"])
+        return {"turn_tap": row, "_seconds": 1.0}
+
+    monkeypatch.setattr(evaluation, "evaluate_skills", fake)
+    assert main(["eval", str(policy_file), "--episodes", "1", "--guidance", "2", "--json"]) == 0
+    capsys.readouterr()
+    assert isinstance(seen["module"], InstructionGuidance) and seen["module"].weight == 2.0
+    assert len(seen["module"].instructions["turn_tap"]) == 2
+    fails(capsys, ["eval", str(policy_file), "--guidance", "-1"], "--guidance", "positive", code=2)
+    fails(capsys, ["eval", str(policy_file), "--guidance", "1", "--plausibility", "2"], "plausibility", "(0, 1]")

@@ -237,6 +237,13 @@ def _cmd_eval(args) -> int:
     if not skills:
         print("imanip eval: no --skills given and the checkpoint names none", file=sys.stderr)
         return 1
+    if args.guidance is not None:
+        from .models.guidance import InstructionGuidance, skill_instructions
+
+        try:
+            module = InstructionGuidance(module, skill_instructions(skills), args.guidance, args.plausibility)
+        except (KeyError, ValueError) as exc:
+            return _fail("eval", exc)
     bar = tqdm(total=len(skills) * args.episodes, desc="eval", unit="ep", file=sys.stderr)
 
     def progress(skill, done, ok):
@@ -437,6 +444,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episode i runs on seed N + i and asks for variation i %% count (default: the evaluation's "
                         "fixed seeds, disjoint from the demos'; N + 1 pairs each seed of a two-variation skill with "
                         "the other variation)")
+    p.add_argument("--guidance", type=_positive_float, default=None, metavar="W",
+                   help="instruction guidance: decode the translation heatmap by log p(v|c) + W (log p(v|c) - "
+                        "log p(v)), p(v) the mean over the skill's instructions (default: off)")
+    p.add_argument("--plausibility", type=_positive_float, default=0.1, metavar="A",
+                   help="with --guidance: voxels below A times the best voxel's probability cannot win")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("run", help="run a recipe (an experiment composed in Python)")
