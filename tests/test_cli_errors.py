@@ -141,7 +141,7 @@ def test_several_checkpoints_are_evaluated_as_one_ensemble(capsys, monkeypatch, 
 def test_an_ensemble_of_mismatched_checkpoints_is_refused(capsys, tmp_path, policy_file):
     coarse = tmp_path / "coarse.pt"
     save_policy(make_policy("cpu", seed=1, voxel_size=16), coarse, skills=["turn_tap"])
-    fails(capsys, ["eval", str(policy_file), str(coarse)], "member 1", "voxel_size")
+    fails(capsys, ["eval", str(policy_file), str(coarse)], str(coarse), "voxel_size")
     drawer = tmp_path / "drawer.pt"
     save_policy(make_policy("cpu", seed=1), drawer, skills=["open_drawer"])
     fails(capsys, ["eval", str(policy_file), str(drawer)], "different skills", "--skills")
@@ -166,3 +166,7 @@ def test_guidance_wraps_the_policy_and_its_settings_are_checked(capsys, monkeypa
     assert len(seen["module"].instructions["turn_tap"]) == 2
     fails(capsys, ["eval", str(policy_file), "--guidance", "-1"], "--guidance", "positive", code=2)
     fails(capsys, ["eval", str(policy_file), "--guidance", "1", "--plausibility", "2"], "plausibility", "(0, 1]")
+
+
+def test_plausibility_needs_guidance(capsys, policy_file):
+    fails(capsys, ["eval", str(policy_file), "--plausibility", "0.5"], "--plausibility", "--guidance")

@@ -221,27 +221,32 @@ def _cmd_eval(args) -> int:
         else:
             from .models.ensemble import PolicyEnsemble
 
-            module = PolicyEnsemble([m for m, _ in loaded])
+            module = PolicyEnsemble([m for m, _ in loaded], names=args.checkpoint)
     except (FileNotFoundError, ValueError) as exc:
         return _fail("eval", exc)
+    if args.plausibility is not None and args.guidance is None:
+        print("imanip eval: --plausibility is a setting of --guidance, which is off", file=sys.stderr)
+        return 1
     if args.skills:
         skills = [s.strip() for s in args.skills.split(",")]
     else:
         named = [list(ckpt.get("skills", [])) for _, ckpt in loaded]
-        if any(n != named[0] for n in named[1:]):
+        if any(set(n) != set(named[0]) for n in named[1:]):
             listing = "; ".join(f"{p}: {','.join(n) or 'none'}" for p, n in zip(args.checkpoint, named))
             print(f"imanip eval: the checkpoints name different skills ({listing}): say which with --skills",
                   file=sys.stderr)
             return 1
         skills = named[0]
     if not skills:
-        print("imanip eval: no --skills given and the checkpoint names none", file=sys.stderr)
+        print(f"imanip eval: no --skills given and the checkpoint{'s name' if len(loaded) > 1 else ' names'} none",
+              file=sys.stderr)
         return 1
     if args.guidance is not None:
         from .models.guidance import InstructionGuidance, skill_instructions
 
         try:
-            module = InstructionGuidance(module, skill_instructions(skills), args.guidance, args.plausibility)
+            module = InstructionGuidance(module, skill_instructions(skills), args.guidance,
+                                         0.1 if args.plausibility is None else args.plausibility)
         except (KeyError, ValueError) as exc:
             return _fail("eval", exc)
     bar = tqdm(total=len(skills) * args.episodes, desc="eval", unit="ep", file=sys.stderr)
@@ -447,8 +452,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guidance", type=_positive_float, default=None, metavar="W",
                    help="instruction guidance: decode the translation heatmap by log p(v|c) + W (log p(v|c) - "
                         "log p(v)), p(v) the mean over the skill's instructions (default: off)")
-    p.add_argument("--plausibility", type=_positive_float, default=0.1, metavar="A",
-                   help="with --guidance: voxels below A times the best voxel's probability cannot win")
+    p.add_argument("--plausibility", type=_positive_float, default=None, metavar="A",
+                   help="with --guidance: voxels below A times the best voxel's probability cannot win "
+                        "(default 0.1)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("run", help="run a recipe (an experiment composed in Python)")

@@ -79,6 +79,16 @@ def policy_digest(module) -> str:
 
     import torch
 
+    from .models.ensemble import PolicyEnsemble
+    from .models.guidance import InstructionGuidance
+
+    # A wrapper acts otherwise than the policy it holds: its digest covers what it wraps
+    # and how, so a cache never hands an ensemble or a guided policy a single policy's result.
+    if isinstance(module, PolicyEnsemble):
+        return hashlib.sha1(("ensemble:" + ",".join(policy_digest(m) for m in module.members)).encode()).hexdigest()
+    if isinstance(module, InstructionGuidance):
+        settings = json.dumps([module.weight, module.plausibility, module.instructions], sort_keys=True)
+        return hashlib.sha1(f"guided:{settings}:{policy_digest(module.module)}".encode()).hexdigest()
     h = hashlib.sha1(json.dumps(module.policy.growth_log, sort_keys=True).encode())
     for name, tensor in module.policy.state_dict().items():
         h.update(name.encode())

@@ -263,21 +263,3 @@ def test_episodes_pair_seeds_and_variations_from_the_seed_base(monkeypatch):
     assert out["by_variation"] == [dict(successes=0, episodes=3), dict(successes=2, episodes=2)]
     assert out["per_episode_variation"] == [0, 1, 0, 1, 0] and out["seed_base"] == 7
 
-
-@pytest.mark.slow
-def test_an_ensemble_reaches_the_worker_processes_whole(simulator):
-    """Workers rebuild the policy from its state: an ensemble must come back as one."""
-    from imanip.models.ensemble import PolicyEnsemble
-
-    module = PolicyEnsemble([make_policy("cpu", seed=0), make_policy("cpu", seed=1)])
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        one = evaluate_skills(module, ["turn_tap"], episodes=2, max_keyframes=2, workers=1,
-                              executor_kwargs=dict(planner="screw"))
-    finally:
-        torch.set_num_threads(threads)
-    two = evaluate_skills(module, ["turn_tap"], episodes=2, max_keyframes=2, workers=2,
-                          executor_kwargs=dict(planner="screw"))
-    for key in ("per_episode", "per_episode_keyframes", "per_episode_reason"):
-        assert one["turn_tap"][key] == two["turn_tap"][key], key

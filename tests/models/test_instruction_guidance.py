@@ -146,3 +146,29 @@ def test_bad_settings_are_named():
         guided.train()
     with pytest.raises(DataFileError, match="f.pt.*needs module"):
         build_policy({"guided": {"module": {}}}, "f.pt")
+
+
+def test_guidance_changes_a_real_policys_heatmap_and_drives_the_rollout_helpers():
+    from imanip.evaluation.candidates import candidate_actions
+    from imanip.evaluation.rollout import policy_action
+
+    from test_fallback_decoding import _observation
+
+    torch.manual_seed(3)
+    policy = VoxelPolicyModule(VoxelPolicy(tiny_config())).eval()
+    table = {"toy": ["do the toy task", "stack blocks", "open the top drawer"]}
+    guided = InstructionGuidance(policy, table, weight=2.0, plausibility=0.5)
+    obs = _observation(policy.policy.config)
+    from imanip.evaluation.candidates import observation_batch
+
+    with torch.no_grad():
+        plain = policy(observation_batch(policy, obs))["q", "trans"]
+        steered = guided(observation_batch(guided, obs))["q", "trans"]
+    keep = torch.isfinite(steered)
+    assert 0 < int(keep.sum()) < keep.numel(), "the plausibility constraint leaves some voxels out"
+    ratio = steered[keep] - plain.float().reshape(steered.shape)[keep]
+    assert float(ratio.max() - ratio.min()) > 1e-3, "guidance re-weights the plausible voxels"
+    action = policy_action(guided, obs)
+    assert action.shape == (9,) and bool(torch.isfinite(action).all())
+    ranked = candidate_actions(guided, obs, 3)
+    assert torch.allclose(ranked[0], action, atol=1e-6)

@@ -123,6 +123,8 @@ def test_members_must_mean_the_same_actions():
         PolicyEnsemble([_member(0), _member(1, scene_bounds=bounds)])
     with pytest.raises(ValueError, match="not a VoxelPolicyModule"):
         PolicyEnsemble([_member(0), torch.nn.Linear(2, 2)])
+    with pytest.raises(ValueError, match="b.pt has local_features=False, a.pt has True"):
+        PolicyEnsemble([_member(0, local_features=True), _member(1, local_features=False)], names=["a.pt", "b.pt"])
     with pytest.raises(DataFileError, match="f.pt.*at least two"):
         build_policy({"ensemble": [policy_state(_member(0))]}, "f.pt")
     with pytest.raises(DataFileError, match=r"f.pt \(member 1\)"):
@@ -135,3 +137,41 @@ def test_an_ensemble_is_not_trained():
     with pytest.raises(RuntimeError, match="train its members"):
         ens.train()
     assert math.isclose(float(mixture_logits([torch.zeros(1, 2)] * 3, 1).exp().sum()), 1.0, rel_tol=1e-6)
+
+
+
+def test_an_ensemble_reaches_the_worker_processes_whole():
+    """Workers rebuild the policy from its state (``_init_worker``): an ensemble must come
+    back as one, every member with its own weights."""
+    from imanip.evaluation import rollout
+
+    module = PolicyEnsemble([_member(0), _member(1)])
+    threads = torch.get_num_threads()
+    try:
+        rollout._init_worker(policy_state(module), 2)
+        rebuilt = rollout._WORKER["module"]
+    finally:
+        rollout._WORKER.clear()
+        torch.set_num_threads(threads)
+    assert isinstance(rebuilt, PolicyEnsemble) and len(rebuilt.members) == 2 and not rebuilt.training
+    with torch.no_grad():
+        a, b = module(_batch()), rebuilt(_batch())
+    for head in HEADS:
+        assert torch.equal(a["q", head], b["q", head]), head
+
+
+def test_wrappers_are_not_saved_as_one_policy_and_have_their_own_digest(tmp_path):
+    from imanip.experiment import policy_digest
+    from imanip.models.guidance import InstructionGuidance
+    from imanip.training.checkpoint import save_policy
+
+    a, b = _member(0), _member(1)
+    ens = PolicyEnsemble([a, b])
+    with pytest.raises(ValueError, match="save each policy"):
+        save_policy(ens, tmp_path / "ens.pt")
+    assert not (tmp_path / "ens.pt").exists()
+    guided = InstructionGuidance(a, {"toy": ["pick up the cube", "stack blocks"]})
+    digests = {policy_digest(m) for m in (a, b, ens, PolicyEnsemble([b, a]), guided,
+                                          InstructionGuidance(a, {"toy": ["pick up the cube"]}))}
+    assert len(digests) == 6
+    assert policy_digest(PolicyEnsemble([_member(0), _member(1)])) == policy_digest(ens)

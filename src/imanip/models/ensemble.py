@@ -20,7 +20,7 @@ input is honoured instead, as a single policy does).
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Optional, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -31,7 +31,8 @@ from .policy import HEAD_TARGET_KEY, VoxelPolicyModule
 from .voxelizer import argmax_voxel
 
 #: config fields the members must share: they fix what an action means
-SHARED_FIELDS = ("scene_bounds", "voxel_size", "rotation_resolution", "proprio_dim")
+#: (and where the heads read their features: callers take it from the first member)
+SHARED_FIELDS = ("scene_bounds", "voxel_size", "rotation_resolution", "proprio_dim", "local_features")
 
 
 def mixture_logits(logits: Sequence[Tensor], dims: int) -> Tensor:
@@ -57,25 +58,28 @@ class PolicyEnsemble(TensorDictModuleBase):
     Evaluation only: training an ensemble means training its members.
     """
 
-    def __init__(self, members: Sequence[VoxelPolicyModule]):
+    def __init__(self, members: Sequence[VoxelPolicyModule], names: Optional[Sequence[str]] = None):
         super().__init__()
         members = list(members)
+        names = [f"member {i}" for i in range(len(members))] if names is None else [str(n) for n in names]
+        if len(names) != len(members):
+            raise ValueError(f"PolicyEnsemble: {len(names)} names for {len(members)} members")
         if len(members) < 2:
             raise ValueError(f"PolicyEnsemble: needs at least two policies, got {len(members)}")
         for i, m in enumerate(members):
             if isinstance(m, PolicyEnsemble) or not isinstance(m, VoxelPolicyModule):
-                raise ValueError(f"PolicyEnsemble: member {i} is a {type(m).__name__}, not a VoxelPolicyModule")
+                raise ValueError(f"PolicyEnsemble: {names[i]} is a {type(m).__name__}, not a VoxelPolicyModule")
         first = members[0].policy.config
         for i, m in enumerate(members[1:], 1):
             cfg = m.policy.config
             for name in SHARED_FIELDS:
                 a, b = _plain(getattr(first, name)), _plain(getattr(cfg, name))
                 if a != b:
-                    raise ValueError(f"PolicyEnsemble: member {i} has {name}={b!r}, member 0 has {a!r}: "
+                    raise ValueError(f"PolicyEnsemble: {names[i]} has {name}={b!r}, {names[0]} has {a!r}: "
                                      "their actions would not mean the same")
             if m.q_keys != members[0].q_keys:
-                raise ValueError(f"PolicyEnsemble: member {i} writes heads {sorted(m.q_keys)}, "
-                                 f"member 0 {sorted(members[0].q_keys)}")
+                raise ValueError(f"PolicyEnsemble: {names[i]} writes heads {sorted(m.q_keys)}, "
+                                 f"{names[0]} {sorted(members[0].q_keys)}")
         self.members = nn.ModuleList(members)
         self.in_keys = list(members[0].in_keys)
         self.q_keys = dict(members[0].q_keys)
@@ -94,7 +98,7 @@ class PolicyEnsemble(TensorDictModuleBase):
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         given = HEAD_TARGET_KEY in td.keys(True)
-        local = any(m.policy.config.local_features for m in self.members)
+        local = self.policy.config.local_features  # shared by every member
         outs = [m(td.clone(False)) for m in self.members]
         trans_key = self.q_keys["trans"]
         trans = mixture_logits([o.get(trans_key) for o in outs], dims=3)
@@ -105,7 +109,7 @@ class PolicyEnsemble(TensorDictModuleBase):
             for i, (m, o) in enumerate(zip(self.members, outs)):
                 own = o.get(trans_key)
                 own = argmax_voxel(own.unsqueeze(0) if unbatched else own)
-                if m.policy.config.local_features and not torch.equal(own, chosen):
+                if not torch.equal(own, chosen):
                     outs[i] = m(td.clone(False).set(HEAD_TARGET_KEY, target))
         td.set(trans_key, trans)
         for name, key in self.q_keys.items():

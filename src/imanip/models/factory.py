@@ -53,7 +53,8 @@ def policy_state(policy) -> dict:
     if isinstance(policy, PolicyEnsemble):
         return dict(ensemble=[policy_state(m) for m in policy.members])
     if isinstance(policy, InstructionGuidance):
-        return dict(guided=dict(module=policy_state(policy.module), instructions=policy.instructions,
+        return dict(guided=dict(module=policy_state(policy.module),
+                                instructions={k: list(v) for k, v in policy.instructions.items()},
                                 weight=policy.weight, plausibility=policy.plausibility))
     inner = getattr(policy, "policy", policy)
     return dict(
@@ -81,8 +82,10 @@ def grown_policy(config: dict, growth_log: list, source: str = "policy") -> Voxe
     return policy
 
 
-def build_policy(state: dict, source: str = "checkpoint") -> VoxelPolicyModule:
-    """The policy ``state`` (from :func:`policy_state`) describes; ``source`` names the file in errors."""
+def build_policy(state: dict, source: str = "checkpoint"):
+    """The policy ``state`` (from :func:`policy_state`) describes, a
+    :class:`~imanip.models.policy.VoxelPolicyModule` or one of the evaluation wrappers
+    (ensemble, guidance); ``source`` names the file in errors."""
     if isinstance(state, dict) and "guided" in state:
         from .guidance import InstructionGuidance
 
@@ -90,6 +93,9 @@ def build_policy(state: dict, source: str = "checkpoint") -> VoxelPolicyModule:
         if not isinstance(guided, dict) or any(k not in guided for k in ("module", "instructions", "weight",
                                                                          "plausibility")):
             raise DataFileError(f"{source}: a guided policy state needs module, instructions, weight, plausibility")
+        if not isinstance(guided["instructions"], dict) or not all(
+                isinstance(v, (list, tuple)) for v in guided["instructions"].values()):
+            raise DataFileError(f"{source}: a guided policy state's instructions must map each skill to a list")
         inner = build_policy(guided["module"], source)
         try:
             return InstructionGuidance(inner, guided["instructions"], guided["weight"], guided["plausibility"])

@@ -18,7 +18,10 @@ unlikely. Only the translation head is guided; with ``local_features`` the other
 are read at the guided voxel.
 
 The price is one forward pass over all the skill's instructions at every keyframe
-(batched). Evaluation only; the wrapped module may be a policy or an ensemble.
+(batched; close_jar's 20 colours made its episodes about 5x slower), and with fallback
+decoding one more per ranked alternative. Voxels left out are ``-inf``, so fallback
+decoding may find fewer than ``k`` alternatives. Evaluation only; the wrapped module may
+be a policy or an ensemble.
 """
 
 from __future__ import annotations
@@ -30,7 +33,6 @@ import torch
 from tensordict import NonTensorStack, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from ..data.batches import instruction_list
 from .ensemble import mixture_logits
 from .policy import HEAD_TARGET_KEY
 from .voxelizer import argmax_voxel
@@ -55,6 +57,12 @@ def instruction_sets(by_skill: Mapping[str, Sequence[str]]) -> dict[str, list[st
         for t in distinct:
             out.setdefault(t, set()).update(distinct)
     return {t: sorted(s) for t, s in out.items()}
+
+
+def _texts(batch: TensorDictBase, key) -> list[str]:
+    value = batch.get(key)
+    texts = value.tolist() if hasattr(value, "tolist") else value
+    return [texts] * batch.shape[0] if isinstance(texts, str) else list(texts)
 
 
 class InstructionGuidance(TensorDictModuleBase):
@@ -86,6 +94,8 @@ class InstructionGuidance(TensorDictModuleBase):
         self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
         self.q_keys = dict(module.q_keys)
         self.features_key = module.features_key
+        first = module.members[0] if hasattr(module, "members") else module
+        self.instruction_key = getattr(first, "instruction_key", "instruction")
         super().train(False)
 
     @property
@@ -103,7 +113,7 @@ class InstructionGuidance(TensorDictModuleBase):
         if len(texts) < 2 or self.weight == 0:
             return self.module(row)
         copies = row.expand(len(texts)).clone()
-        copies["instruction"] = NonTensorStack.from_list(texts)
+        copies[self.instruction_key] = NonTensorStack.from_list(texts)
         out = self.module(copies)
         trans_key = self.q_keys["trans"]
         logits = out.get(trans_key)
@@ -126,7 +136,7 @@ class InstructionGuidance(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         unbatched = td.batch_dims == 0
         batch = td.unsqueeze(0) if unbatched else td
-        texts = instruction_list(batch)
+        texts = _texts(batch, self.instruction_key)
         rows = [self._guided_row(batch[i: i + 1], t) for i, t in enumerate(texts)]
         for key in [*self.q_keys.values(), self.features_key]:
             value = torch.cat([r.get(key).float() for r in rows])

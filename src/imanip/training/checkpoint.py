@@ -29,13 +29,16 @@ def save_policy(policy, path, **extra) -> Path:
     """``path`` (weights and what rebuilds the model) and its readable JSON sidecar;
     ``extra`` (skills, bounds, ...) goes into both and must be plain data."""
     state = policy_state(policy)
+    if "config" not in state:
+        raise ValueError(f"save_policy: {type(policy).__name__} wraps trained policies for evaluation; save each "
+                         "policy it holds on its own (an ensemble is rebuilt from its members' files)")
     return save_described(dict(policy=state, **extra), path, dict(kind="imanip.policy", config=state["config"], growth_log=state["growth_log"],
                              parameters=sum(v.numel() for v in state["state_dict"].values()),
                              versions=_versions(), **{k: v for k, v in extra.items() if not torch.is_tensor(v)}))
 
 
 def load_policy(path: str | os.PathLike):
-    """Returns (VoxelPolicyModule, the checkpoint dict)."""
+    """Returns (the policy module, the checkpoint dict)."""
     path = Path(path)
     ckpt = load_tensors(path, "policy checkpoint")
     if not isinstance(ckpt, dict) or "policy" not in ckpt:
