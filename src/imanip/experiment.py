@@ -74,26 +74,34 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, ke
 
 
 def policy_digest(module) -> str:
-    """A fingerprint of a policy's weights and growth (equal digests: the same policy)."""
+    """A fingerprint of what rebuilds a policy (:func:`~imanip.models.factory.policy_state`:
+    config, growth and weights, or an evaluation wrapper's members and settings); equal
+    digests: the same policy."""
     import hashlib
 
     import torch
 
-    from .models.ensemble import PolicyEnsemble
-    from .models.guidance import InstructionGuidance
+    from .models.factory import policy_state
 
-    # A wrapper acts otherwise than the policy it holds: its digest covers what it wraps
-    # and how, so a cache never hands an ensemble or a guided policy a single policy's result.
-    if isinstance(module, PolicyEnsemble):
-        return hashlib.sha1(("ensemble:" + ",".join(policy_digest(m) for m in module.members)).encode()).hexdigest()
-    if isinstance(module, InstructionGuidance):
-        settings = json.dumps([module.weight, module.plausibility, module.instructions], sort_keys=True)
-        return hashlib.sha1(f"guided:{settings}:{policy_digest(module.module)}".encode()).hexdigest()
-    h = hashlib.sha1(json.dumps(module.policy.growth_log, sort_keys=True).encode())
-    for name, tensor in module.policy.state_dict().items():
-        h.update(name.encode())
-        # Raw bytes (any dtype, bfloat16 included).
-        h.update(tensor.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+    h = hashlib.sha1()
+
+    def feed(value):
+        if torch.is_tensor(value):
+            # Raw bytes (any dtype, bfloat16 included).
+            h.update(value.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(value, dict):
+            for key in sorted(value):
+                h.update(f"<{key}>".encode())
+                feed(value[key])
+        elif isinstance(value, (list, tuple)):
+            h.update(b"[")
+            for item in value:
+                feed(item)
+            h.update(b"]")
+        else:
+            h.update(json.dumps(value).encode())
+
+    feed(policy_state(module))
     return h.hexdigest()
 
 

@@ -70,9 +70,9 @@ def to_policy_batch(samples: TensorDictBase, bounds, voxel_size: int,
     return out
 
 
-def instruction_list(samples: TensorDictBase) -> list[str]:
-    """The ``"instruction"`` entry of a batch as a list of strings."""
-    value = samples.get("instruction")
+def instruction_list(samples: TensorDictBase, key="instruction") -> list[str]:
+    """The ``key`` entry (``"instruction"``) of a batch as a list of strings."""
+    value = samples.get(key)
     texts = value.tolist() if hasattr(value, "tolist") else value
     return [texts] * samples.shape[0] if isinstance(texts, str) else list(texts)
 

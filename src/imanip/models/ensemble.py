@@ -84,6 +84,7 @@ class PolicyEnsemble(TensorDictModuleBase):
         self.in_keys = list(members[0].in_keys)
         self.q_keys = dict(members[0].q_keys)
         self.features_key = members[0].features_key
+        self.instruction_key = members[0].instruction_key
         self.out_keys = list(members[0].out_keys)
         super().train(False)
 

@@ -104,14 +104,13 @@ def build_policy(state: dict, source: str = "checkpoint"):
     if isinstance(state, dict) and "ensemble" in state:
         from .ensemble import PolicyEnsemble
 
-        members = state["ensemble"]
-        if not isinstance(members, list) or len(members) < 2:
+        states = state["ensemble"]
+        if not isinstance(states, list) or len(states) < 2:
             raise DataFileError(f"{source}: an ensemble state needs a list of at least two policy states")
+        members = [build_policy(m, f"{source} (member {i})") for i, m in enumerate(states)]
         try:
-            return PolicyEnsemble([build_policy(m, f"{source} (member {i})") for i, m in enumerate(members)]).eval()
+            return PolicyEnsemble(members)
         except ValueError as exc:
-            if isinstance(exc, DataFileError):
-                raise
             raise DataFileError(f"{source}: {exc}") from None
     if not isinstance(state, dict) or any(k not in state for k in ("config", "growth_log", "state_dict")):
         got = sorted(state) if isinstance(state, dict) else type(state).__name__

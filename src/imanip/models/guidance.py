@@ -33,6 +33,8 @@ import torch
 from tensordict import NonTensorStack, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from ..data.batches import instruction_list
+from ..objectives.instruction_contrast import alternative_instructions
 from .ensemble import mixture_logits
 from .policy import HEAD_TARGET_KEY
 from .voxelizer import argmax_voxel
@@ -51,18 +53,7 @@ def skill_instructions(skills: Sequence[str]) -> dict[str, list[str]]:
 
 def instruction_sets(by_skill: Mapping[str, Sequence[str]]) -> dict[str, list[str]]:
     """``{instruction: every distinct instruction of its skill(s), itself included}``."""
-    out: dict[str, set] = {}
-    for texts in by_skill.values():
-        distinct = set(texts)
-        for t in distinct:
-            out.setdefault(t, set()).update(distinct)
-    return {t: sorted(s) for t, s in out.items()}
-
-
-def _texts(batch: TensorDictBase, key) -> list[str]:
-    value = batch.get(key)
-    texts = value.tolist() if hasattr(value, "tolist") else value
-    return [texts] * batch.shape[0] if isinstance(texts, str) else list(texts)
+    return {t: sorted([t, *others]) for t, others in alternative_instructions(by_skill).items()}
 
 
 class InstructionGuidance(TensorDictModuleBase):
@@ -94,8 +85,7 @@ class InstructionGuidance(TensorDictModuleBase):
         self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
         self.q_keys = dict(module.q_keys)
         self.features_key = module.features_key
-        first = module.members[0] if hasattr(module, "members") else module
-        self.instruction_key = getattr(first, "instruction_key", "instruction")
+        self.instruction_key = getattr(module, "instruction_key", "instruction")
         super().train(False)
 
     @property
@@ -136,7 +126,7 @@ class InstructionGuidance(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         unbatched = td.batch_dims == 0
         batch = td.unsqueeze(0) if unbatched else td
-        texts = _texts(batch, self.instruction_key)
+        texts = instruction_list(batch, self.instruction_key)
         rows = [self._guided_row(batch[i: i + 1], t) for i, t in enumerate(texts)]
         for key in [*self.q_keys.values(), self.features_key]:
             value = torch.cat([r.get(key).float() for r in rows])
