@@ -8,6 +8,7 @@ when several runs were made.
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -36,12 +37,14 @@ def log(msg: str) -> None:
 
 
 def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, keyframes: str = "waypoints",
-                     variations_per_scene: int = 1, recovery=None, variation_order: str = "drawn") -> dict:
+                     variations_per_scene: int = 1, recovery=None, variation_order: str = "drawn",
+                     workers: int = 1) -> dict:
     """Record ``demos`` demos per skill once; later calls load them from ``data_dir``.
     ``variations_per_scene`` > 1 records each scene in that many variations, ``recovery``
     (a :class:`~imanip.data.recovery.RecoveryConfig`) adds recovery samples,
     ``variation_order="cycled"`` names variation ``seed % count`` in each scene
-    (:func:`~imanip.data.recording.record_skill`); each in a folder of its own."""
+    (:func:`~imanip.data.recording.record_skill`); each in a folder of its own. ``workers``
+    processes attempt seeds side by side (the same demos are kept)."""
 
     out = {}
     for skill in skills:
@@ -66,7 +69,7 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, ke
         log(f"recording {demos} demos of {skill} -> {path}")
         samples, meta, stats = record_skill(skill, demos, seed=seed, keyframes=keyframes,
                                             variations_per_scene=variations_per_scene, recovery=recovery,
-                                            variation_order=variation_order)
+                                            variation_order=variation_order, workers=workers)
         KeyframeDataset(samples, meta).save(path, overwrite=True)
         log(f"  {json.dumps(stats.summary())}")
         out[skill] = KeyframeDataset.load(path)
@@ -231,7 +234,8 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
     with dist_utils.main_first():
         datasets = prepare_datasets(scenario.skills, cfg.demos, cfg.data_dir,
                                     variations_per_scene=cfg.variations_per_scene, recovery=recovery_config(cfg.recovery),
-                                    variation_order=cfg.variation_order)
+                                    variation_order=cfg.variation_order,
+                                    workers=1 if dist_utils.world_size() > 1 else (os.cpu_count() or 1))
     main = dist_utils.is_main()
     evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates)
     docs = []

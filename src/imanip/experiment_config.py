@@ -18,6 +18,7 @@ from typing import Optional
 
 from .continual.methods import PRESETS
 from .continual.plugins import freeze_groups
+from .continual.plugins.replay import POOLS
 from .data.choices import VARIATION_ORDERS
 from .data.selectors import SELECTORS
 from .models.factory import SIZES
@@ -75,6 +76,10 @@ class ExperimentConfig:
     distill_weight: Optional[float] = None
     memory_fraction: Optional[float] = None
     selector: Optional[str] = None
+    #: the samples replay chooses exemplars from: "all" or "keyframes" (keyframe observations)
+    pool: Optional[str] = None
+    #: a decoder of its own for each new skill, chosen by the instruction (plugins/heads.py)
+    skill_heads: Optional[bool] = None
     freeze: Optional[str] = None
     #: the instruction contrast's weight and contrasted samples per batch
     #: (imanip.objectives.instruction_contrast; a weight switches it on for any method)
@@ -104,6 +109,8 @@ class ExperimentConfig:
             raise ValueError(f"scenario {self.scenario!r}: expected the form Bn-kNm (e.g. B5-5N1)")
         if self.selector not in (None, "none") and self.selector not in SELECTORS:
             raise ValueError(f"selector {self.selector!r}: choose one of {sorted(SELECTORS)} or none")
+        if self.pool is not None and self.pool not in POOLS:
+            raise ValueError(f"pool {self.pool!r}: choose one of {POOLS}")
         if self.variation_order not in VARIATION_ORDERS:
             raise ValueError(f"variation_order {self.variation_order!r}: choose {' or '.join(VARIATION_ORDERS)}")
         if self.freeze is not None:
@@ -162,7 +169,7 @@ class ExperimentConfig:
         """The method options that were set, as ``Method.configure`` takes them."""
         out = {}
         for key in ("per_keyframe", "prompt_length", "extend_dim", "distill_weight", "memory_fraction", "selector",
-                    "contrast_weight", "contrast_samples"):
+                    "pool", "skill_heads", "contrast_weight", "contrast_samples"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
         if self.freeze is not None:

@@ -132,6 +132,11 @@ def test_methods_can_start_from_a_trained_base_policy(datasets, tmp_path):
     with pytest.raises(ValueError, match="already grown"):
         ContinualLearner(scenario, preset("finetune"), datasets, offline_evaluator(datasets), tmp_path / "run2",
                          cfg, log=lambda *_: None).run()
+    save_policy(base, tmp_path / "other.pt", skills=["s1"])
+    cfg.base_policy = str(tmp_path / "other.pt")
+    with pytest.raises(ValueError, match=r"trained on skills \['s1'\], but the scenario's base stage is \['s0'\]"):
+        ContinualLearner(scenario, preset("finetune"), datasets, offline_evaluator(datasets), tmp_path / "run3",
+                         cfg, log=lambda *_: None).run()
 
 
 def _run_state(out):

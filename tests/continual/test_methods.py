@@ -13,7 +13,7 @@ def test_every_preset_is_valid():
 @pytest.mark.parametrize("change, message", [
     (dict(selector="herd"), "unknown selector 'herd'.*herding"),
     (dict(freeze="everything"), "unknown freezing policy"),
-    (dict(freeze=("encoder", "heads")), r"unknown parameter group\(s\) \['heads'\].*decoder"),
+    (dict(freeze=("encoder", "head")), r"unknown parameter group\(s\) \['head'\].*decoder"),
     (dict(memory_fraction=1.5), "memory_fraction"),
     (dict(per_keyframe=0), "per_keyframe"),
     (dict(distill_weight=-1.0), "distill_weight"),

@@ -109,7 +109,8 @@ def test_options_are_set_by_name_and_main_options_switch_plugins():
         m.configure(selektor="herding")
     with pytest.raises(ValueError, match=r"plugin\(s\) \['replay'\] given twice"):
         Method("x", (Replay(), Replay("random")))
-    assert m.spec()["plugins"][0] == dict(kind="replay", selector="temporal", per_keyframe=2, memory_fraction=0.5)
+    assert m.spec()["plugins"][0] == dict(kind="replay", selector="temporal", per_keyframe=2, memory_fraction=0.5,
+                                         pool="all", stage_rules=True)
 
 
 def test_instruction_contrast_is_a_method_option_over_the_learned_skills_instructions(tmp_path):

@@ -50,7 +50,7 @@ from ..training.single import make_policy
 from ..training.trainer import StageTrainer, TrainConfig, seed_everything
 from .methods import Method
 from .metrics import compute_metrics
-from .plugins import StageContext
+from .plugins import Plugin, StageContext
 from .scenario import Scenario
 
 Evaluator = Callable[[object, list], Mapping[str, float]]
@@ -117,6 +117,10 @@ class ContinualLearner:
             if module.policy.skills:
                 raise ValueError(f"{self.config.base_policy}: already grown for skills {module.policy.skills}; "
                                  "start from a policy without prompts")
+            trained, base = list(ckpt.get("skills") or []), list(self.scenario.stages[0].new)
+            if trained and sorted(trained) != sorted(base):
+                raise ValueError(f"{self.config.base_policy}: trained on skills {trained}, but the scenario's base "
+                                 f"stage is {base}")
             self.log(f"starting from {self.config.base_policy} (trained on {ckpt.get('skills')})")
             return module
         # The base stage's data fixes the proprio standardisation for every later stage.
@@ -236,8 +240,15 @@ class ContinualLearner:
                 source = p.batch_source(ctx, source)
             losses = [KeyframeActionLoss(module, trans_sigma=cfg.trans_sigma, rot_sigma=cfg.rot_sigma)] + [loss for p in self.plugins for loss in p.losses(ctx)]
             stage_dir = self.out / f"stage_{stage.index}"
+            stepped = [p for p in self.plugins if type(p).after_step is not Plugin.after_step]
+
+            def on_step(step, scalars, ctx=ctx, stepped=stepped):
+                for p in stepped:
+                    p.after_step(ctx, step, scalars)
+
             trainer = StageTrainer(module, losses, source, cfg, checkpoint=stage_dir / "trainer.pt",
-                                   logger=self.logger, tag=f"stage{stage.index}")
+                                   logger=self.logger, tag=f"stage{stage.index}",
+                                   on_step=on_step if stepped else None)
             trainable, total = count_parameters(module)
             self.log(f"stage {stage.index}: new {list(stage.new)}, {trainable}/{total} trainable parameters")
             stop = stop_in_stage[1] if stop_in_stage and stop_in_stage[0] == stage.index else None

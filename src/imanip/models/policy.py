@@ -9,8 +9,11 @@ Growth, for skill-incremental learning (iManip):
 * :meth:`VoxelPolicy.add_prompts` gives new skills their action prompts; every
   learned prompt is used for every sample (the sample's skill does not select one).
 * :meth:`VoxelPolicy.extend` appends W_Q/W_K columns in the latent self-attention.
+* :meth:`VoxelPolicy.add_heads` (beyond the paper) gives new skills a decoder of their own,
+  a copy of the shared one, chosen per sample by its instruction; samples of the other
+  skills never reach it, so old skills' outputs cannot change through it.
 
-Both leave the outputs bit-identical when they happen. They create new parameters:
+All three leave the outputs bit-identical when they happen. They create new parameters:
 build the optimiser after them. :meth:`VoxelPolicy.parameter_groups` partitions the
 parameters so a stage can freeze what the paper freezes::
 
@@ -25,7 +28,8 @@ then ``load_state_dict``.
 from __future__ import annotations
 
 import contextlib
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+import copy
+from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 import torch
 from tensordict import TensorDictBase
@@ -48,7 +52,8 @@ from .proprio_encoder import ProprioEncoder, ProprioStandardizer
 from .voxel_encoder import VoxelUNet3D
 from .voxelizer import NUM_VOXEL_CHANNELS, Voxelizer
 
-PARAMETER_GROUPS = ("encoder", "perceiver", "perceiver_extensions", "prompts", "prompts_old", "decoder")
+PARAMETER_GROUPS = ("encoder", "perceiver", "perceiver_extensions", "prompts", "prompts_old", "decoder",
+                    "heads", "heads_old")
 OUTPUT_KEYS = ("trans", "rot", "grip", "collision", "features")
 
 
@@ -141,6 +146,9 @@ class VoxelPolicy(nn.Module):
         if cfg.channels_last:
             for conv_stack in (self.voxel_encoder, self.patchify, self.decoder):
                 conv_stack.to(memory_format=torch.channels_last_3d)
+        #: per-skill decoders (add_heads); ``_routes`` maps an instruction to its head
+        self.heads = nn.ModuleDict()
+        self._routes: Dict[str, str] = {}
         self._growth: List[dict] = []
 
     # -- growth -------------------------------------------------------------------------
@@ -165,6 +173,29 @@ class VoxelPolicy(nn.Module):
         self._growth.append({"op": "extend", "d_new": d_new})
         return new
 
+    def add_heads(self, instructions: Mapping[str, Sequence[str]]) -> List[nn.Parameter]:
+        """A decoder per skill of ``{skill: its instructions}``, a copy of the shared decoder
+        (so outputs stay identical), read by the samples whose instruction is one of the
+        skill's. An instruction no head claims goes to the shared decoder."""
+        table = {str(k): [str(t) for t in v] for k, v in dict(instructions).items()}
+        known = [k for k in table if k in self.heads]
+        if known:
+            raise ValueError(f"add_heads: skills already have heads: {known}")
+        for skill, texts in table.items():
+            if not texts:
+                raise ValueError(f"add_heads: skill {skill!r} has no instructions to route by")
+            taken = [t for t in texts if t in self._routes]
+            if taken:
+                raise ValueError(f"add_heads: instruction {taken[0]!r} of {skill!r} already routes to "
+                                 f"{self._routes[taken[0]]!r}")
+        new = []
+        for skill, texts in table.items():
+            self.heads[skill] = copy.deepcopy(self.decoder)
+            self._routes.update({t: skill for t in texts})
+            new += list(self.heads[skill].parameters())
+        self._growth.append({"op": "add_heads", "instructions": table})
+        return new
+
     def replay_growth(self, log: Iterable[dict]) -> None:
         """Repeat recorded growth on a fresh model (before ``load_state_dict``)."""
         for event in log:
@@ -172,6 +203,8 @@ class VoxelPolicy(nn.Module):
                 self.add_prompts(event["skills"], event["length"])
             elif event.get("op") == "extend":
                 self.extend(event["d_new"])
+            elif event.get("op") == "add_heads":
+                self.add_heads(event["instructions"])
             else:
                 raise ValueError(f"replay_growth: unknown event {event!r}")
 
@@ -195,10 +228,12 @@ class VoxelPolicy(nn.Module):
         decoder) including extension columns added before the latest ``extend``.
         ``perceiver_extensions``: the W_Q/W_K columns of the latest ``extend``.
         ``prompts``: prompts and gates of the skills of the latest ``add_prompts``;
-        ``prompts_old``: those of earlier calls. ``decoder``: the action decoder.
+        ``prompts_old``: those of earlier calls. ``decoder``: the shared action decoder.
+        ``heads``: the decoders of the latest ``add_heads``; ``heads_old``: earlier ones.
         """
         groups: Dict[str, List[Tuple[str, nn.Parameter]]] = {g: [] for g in PARAMETER_GROUPS}
         latest_prompts = set((self._latest("add_prompts") or {}).get("skills", []))
+        latest_heads = set((self._latest("add_heads") or {}).get("instructions", {}))
         n_ext = sum(1 for e in self._growth if e["op"] == "extend")
         latest_ext = f".extensions.{n_ext - 1}" if n_ext else None
         for name, param in self.named_parameters():
@@ -207,6 +242,8 @@ class VoxelPolicy(nn.Module):
                 group = "encoder"
             elif root == "decoder":
                 group = "decoder"
+            elif root == "heads":
+                group = "heads" if name.split(".", 2)[1] in latest_heads else "heads_old"
             elif name.startswith(("perceiver.prompts.", "perceiver.prompt_gates.")):
                 skill = name.split(".", 2)[2]
                 group = "prompts" if skill in latest_prompts else "prompts_old"
@@ -267,8 +304,33 @@ class VoxelPolicy(nn.Module):
             proprio = self.proprio_encoder(low_dim)
             language = pooled if self.config.language_film else None
             out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio, pooled=language)
-            out = self.decoder(out_tokens, feats, low_dim, target_index, language)
+            out = self._decode(texts, out_tokens, feats, low_dim, target_index, language)
         return {k: out[k].float() for k in OUTPUT_KEYS + ("offset",) if k in out}
+
+    def route(self, texts: Sequence[str]) -> List[str]:
+        """Per instruction, the head that decodes it ("" for the shared decoder)."""
+        return [self._routes.get(t, "") for t in texts]
+
+    def _decode(self, texts, tokens, feats, low_dim, target_index, language) -> Dict[str, Tensor]:
+        if not len(self.heads):
+            return self.decoder(tokens, feats, low_dim, target_index, language)
+        names = self.route(texts)
+        decoders = {n: (self.heads[n] if n else self.decoder) for n in set(names)}
+        if len(decoders) == 1:
+            return next(iter(decoders.values()))(tokens, feats, low_dim, target_index, language)
+        # Mixed batch (replay): every head involved decodes the whole batch and keeps its own
+        # rows. Decoding row subsets would be cheaper, but a convolution's result depends on
+        # the batch it runs in at the last bit, and growth must leave old rows bit-identical.
+        out = None
+        for n, dec in sorted(decoders.items()):
+            part = dec(tokens, feats, low_dim, target_index, language)
+            if out is None:
+                out = dict(part)
+                continue
+            rows = torch.tensor([m == n for m in names], device=tokens.device)
+            for k, v in part.items():
+                out[k] = torch.where(rows.reshape(-1, *([1] * (v.dim() - 1))), v, out[k])
+        return out
 
     def forward(
         self,

@@ -60,10 +60,12 @@ class TeacherLoss(LossModule):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
 
-    def __init__(self, teacher, weight: float, student=None):
+    def __init__(self, teacher, weight: float, student=None, skill_ids=None):
         super().__init__()
         self.teacher = teacher
         self.weight = float(weight)
+        #: when given, only samples of these skills (``skill_id``) are compared
+        self.skill_ids = None if skill_ids is None else sorted(int(i) for i in skill_ids)
         # Not a submodule: the student's parameters belong to the policy being trained.
         self._student = [student]
         self.set_keys(teacher=teacher.q_keys["trans"][0])
@@ -74,6 +76,16 @@ class TeacherLoss(LossModule):
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
+
+    def rows(self, td: TensorDictBase):
+        """(B,) float weights of the samples the loss compares (1 for each, 0 for samples of
+        other skills than ``skill_ids``), or None when every sample counts."""
+        if self.skill_ids is None:
+            return None
+        if "skill_id" not in td.keys():
+            raise ValueError(f"{type(self).__name__}: restricted to skills {self.skill_ids}, but the batch has no 'skill_id'")
+        sid = td.get("skill_id").reshape(-1).long()
+        return torch.isin(sid, torch.tensor(self.skill_ids, dtype=torch.long)).float()
 
     def _outputs(self, td: TensorDictBase) -> tuple[str, str]:
         s, t = self.tensor_keys.student, self.tensor_keys.teacher
@@ -91,24 +103,30 @@ class TeacherLoss(LossModule):
 class DistillationLoss(TeacherLoss):
     """``loss_distill = weight * (MSE_trans + MSE_rot + L1_grip + L1_collision [+ L1_offset])``."""
 
-    def __init__(self, teacher, weight: float = 0.01, student=None):
-        super().__init__(teacher, weight, student)
+    def __init__(self, teacher, weight: float = 0.01, student=None, skill_ids=None):
+        super().__init__(teacher, weight, student, skill_ids)
 
     def forward(self, td: TensorDictBase) -> TensorDict:
         s, t = self._outputs(td)
         keys = self.tensor_keys
         old = gt_probabilities(td, t, keys)
         new = gt_probabilities(td, s, keys)
+        rows = self.rows(td)
+
+        def mean(x):  # over the compared samples (and any trailing axes)
+            x = x.reshape(x.shape[0], -1).mean(dim=1)
+            return x.mean() if rows is None else (x * rows).sum() / rows.sum().clamp(min=1.0)
+
         loss = (
-            torch.mean((old["trans"] - new["trans"]) ** 2)
-            + torch.mean((old["rot"] - new["rot"]) ** 2)
-            + torch.mean(torch.abs(old["grip"] - new["grip"]))
-            + torch.mean(torch.abs(old["collision"] - new["collision"]))
+            mean((old["trans"] - new["trans"]) ** 2)
+            + mean((old["rot"] - new["rot"]) ** 2)
+            + mean(torch.abs(old["grip"] - new["grip"]))
+            + mean(torch.abs(old["collision"] - new["collision"]))
         )
         present = td.keys(include_nested=True)
         if (t, "offset") in present and (s, "offset") in present:
             idx = td.get(keys.trans_idx).long()
             old_off = gather_voxels(td.get((t, "offset")).float(), idx)
             new_off = gather_voxels(td.get((s, "offset")).float(), idx)
-            loss = loss + torch.mean(torch.abs(old_off - new_off))
+            loss = loss + mean(torch.abs(old_off - new_off))
         return TensorDict({"loss_distill": self.weight * loss}, [])

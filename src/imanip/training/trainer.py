@@ -157,11 +157,15 @@ class StageTrainer:
             ``reseed`` for distributed runs).
         checkpoint: where to write the resumable state (None: no checkpoints).
         logger: a TorchRL logger (``log_scalar(name, value, step)``), optional.
+        on_step: called after every step of ``fit`` with the step count and the step's
+            scalars (losses, ``grad_norm``): measurements during a stage; it must leave the
+            module's weights and the random streams as it found them, or resuming changes.
     """
 
     def __init__(self, module, losses: Sequence, sampler, config: TrainConfig,
                  checkpoint: Optional[str | Path] = None, logger=None, tag: str = "train",
-                 extra_state: Optional[Callable[[], dict]] = None):
+                 extra_state: Optional[Callable[[], dict]] = None,
+                 on_step: Optional[Callable[[int, dict], None]] = None):
         self.module = module
         self.losses = list(losses)
         self.sampler = sampler
@@ -170,6 +174,7 @@ class StageTrainer:
         self.logger = logger
         self.tag = tag
         self.extra_state = extra_state
+        self.on_step = on_step
         cfg = module.policy.config
         self.bounds = cfg.scene_bounds
         self.voxel_size = cfg.voxel_size
@@ -389,6 +394,8 @@ class StageTrainer:
             last = self.train_step()
             self.history.append(last["loss"])
             self.step += 1
+            if self.on_step is not None:
+                self.on_step(self.step, last)
             # The last step is always logged: a short stage (smoke) leaves no empty log.
             if main and self.logger is not None and (self.step % c.log_every == 0 or self.step == c.steps):
                 for key, value in last.items():

@@ -11,16 +11,17 @@ from .distillation import Distillation
 from .ewc import EWC
 from .freezing import FREEZE_POLICIES, Freeze, freeze_groups
 from .growth import Extension, Prompts
+from .heads import SkillHeads
 from .joint import JointTraining
 from .lwf import LwF
 from .replay import Replay, sample_stats
 from .teacher import TeacherPlugin, make_teacher
 
 PLUGINS = {cls.kind: cls for cls in (Replay, Prompts, Extension, Freeze, Distillation, LwF, EWC, JointTraining,
-                                     InstructionContrast)}
+                                     InstructionContrast, SkillHeads)}
 
 __all__ = [
     "Plugin", "StageContext", "TeacherPlugin", "Replay", "Prompts", "Extension", "Freeze", "Distillation", "LwF",
-    "EWC", "JointTraining", "InstructionContrast", "PLUGINS", "FREEZE_POLICIES", "freeze_groups", "make_teacher",
+    "EWC", "JointTraining", "InstructionContrast", "SkillHeads", "PLUGINS", "FREEZE_POLICIES", "freeze_groups", "make_teacher",
     "sample_stats",
 ]

@@ -9,7 +9,7 @@ calls, on every plugin of the method, in this order::
     training_skills(ctx, skills)  which skills' data the stage trains on
     batch_source(ctx, source)     wrap the batch source (replay mixes its memory in)
     losses(ctx)                   loss modules added to the action loss
-        ... the stage trains ...
+        ... the stage trains; after every step: after_step(ctx, step, scalars) ...
     after_training(ctx)           select exemplars, consolidate weights
         ... the stage is evaluated ...
     stage_record(ctx)             entries for the stage's row in results.json
@@ -88,6 +88,11 @@ class Plugin:
 
     def losses(self, ctx: StageContext) -> list:
         return []
+
+    def after_step(self, ctx: StageContext, step: int, scalars: dict) -> None:
+        """After training step ``step`` (1-based) with its scalars (``loss``, ``loss_*``,
+        ``grad_norm``). A plugin that measures must leave weights and random streams as they
+        were, so a resumed stage still ends where an uninterrupted one does."""
 
     def after_training(self, ctx: StageContext) -> None:
         pass

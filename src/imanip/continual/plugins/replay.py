@@ -5,6 +5,13 @@ hard, random, episode, reservoir) from per-sample statistics of the trained poli
 which only those the selector ``needs`` are computed. The memory is a TensorDict replay
 buffer (:class:`~imanip.data.memory.ReplayMemory`) saved in ``RUN/memory_<k>/`` beside the run
 checkpoint.
+
+The memory is drawn by the rules the stage's own data is drawn by (the learner's
+``keyframe_share`` and ``arrival_radius``), and exemplars are chosen only among the samples
+those rules ever draw: a demo-augmentation frame that already stands at its target teaches
+"stay here", which in closed loop is "stuck" (docs/results.md, "Frames that stand at their
+target"). ``pool="keyframes"`` chooses among the keyframe observations alone, the states a
+rollout stands in.
 """
 
 from __future__ import annotations
@@ -20,10 +27,14 @@ from ... import distributed as dist_utils
 from ...data.batches import MixedBatches, to_policy_batch
 from ...data.columns import in_memory
 from ...data.memory import ReplayMemory
+from ...data.sampling import KeyframeSampler
 from ...data.selectors import SELECTORS, SampleStats, make_selector
 from ...files import DataFileError
 from ...objectives.action_loss import KeyframeActionLoss
 from .base import Plugin, StageContext
+
+
+POOLS = ("all", "keyframes")
 
 
 @dataclass
@@ -37,8 +48,17 @@ class Replay(Plugin):
     per_keyframe: int = 2
     #: share of each batch drawn from the memory
     memory_fraction: float = 0.5
+    #: the samples exemplars are chosen from: "all" (every sample the stage draws) or
+    #: "keyframes" (keyframe observations only)
+    pool: str = "all"
+    #: draw the memory and choose its exemplars by the stage's sampling rules (the learner's
+    #: keyframe_share and arrival_radius); False: every sample may be chosen and the memory
+    #: is drawn keyframe-balanced, uniformly within each keyframe index
+    stage_rules: bool = True
 
     def __post_init__(self):
+        if self.pool not in POOLS:
+            raise ValueError(f"replay: pool must be one of {POOLS}, got {self.pool!r}")
         if self.selector not in SELECTORS:
             raise ValueError(f"replay: unknown selector {self.selector!r}; choose one of {sorted(SELECTORS)} or None")
         if self.per_keyframe < 1:
@@ -47,8 +67,13 @@ class Replay(Plugin):
             raise ValueError(f"replay: memory_fraction must lie in [0, 1], got {self.memory_fraction}")
 
     def start(self, config) -> None:
-        self.memory = ReplayMemory(config.memory_capacity, seed=config.seed)
+        self._keyframe_share = getattr(config, "keyframe_share", None) if self.stage_rules else None
+        self._arrival_radius = getattr(config, "arrival_radius", None) if self.stage_rules else None
+        self.memory = ReplayMemory(config.memory_capacity, seed=config.seed, sampler=self._sampler(config.seed))
         self._stats_batch = int(config.stats_batch)
+
+    def _sampler(self, seed: int) -> KeyframeSampler:
+        return KeyframeSampler(keyframe_share=self._keyframe_share, arrival_radius=self._arrival_radius, seed=seed)
 
     def batch_source(self, ctx: StageContext, source):
         if len(self.memory):
@@ -58,12 +83,27 @@ class Replay(Plugin):
     def after_training(self, ctx: StageContext) -> None:
         selector = make_selector(self.selector, per_keyframe=self.per_keyframe, seed=ctx.seed)
         for skill in ctx.stage.new:
-            stats = sample_stats(ctx.module, ctx.datasets[skill], self._stats_batch, needs=selector.needs)
-            idx = selector.select(stats) if dist_utils.is_main() else None
-            idx = dist_utils.broadcast_object(idx)
             ds = ctx.datasets[skill]
+            pool = self.candidates(ds)
+            stats = sample_stats(ctx.module, ds.take(pool), self._stats_batch, needs=selector.needs)
+            idx = pool[selector.select(stats)] if dist_utils.is_main() else None
+            idx = dist_utils.broadcast_object(idx)
             rows = ds.data[idx]
             self.memory.add(rows, ds.instructions_for(rows.get("episode")), skill, ctx.skill_ids[skill])
+
+    def candidates(self, dataset) -> torch.Tensor:
+        """Indices of the dataset's samples exemplars may be chosen from (see the module)."""
+        n = len(dataset)
+        columns = dataset.data.keys(include_nested=True)
+        keep = torch.ones(n, dtype=torch.bool)
+        if self._arrival_radius is not None:
+            keep &= ~self._sampler(0).arrived(dataset.data[:n], n)
+        if self.pool == "keyframes":
+            if "is_keyframe_obs" not in columns:
+                raise ValueError(f"replay: pool='keyframes' needs 'is_keyframe_obs' in {dataset.skill}'s samples "
+                                 "(datasets recorded before keyframe observations were marked lack it)")
+            keep &= dataset.data["is_keyframe_obs"][:n].reshape(-1).bool()
+        return torch.nonzero(keep).squeeze(-1)
 
     def stage_record(self, ctx: StageContext) -> dict:
         return dict(memory=self.memory.counts())
@@ -83,7 +123,7 @@ class Replay(Plugin):
             if state.get("size"):
                 raise DataFileError(f"{run_dir}/run.pt: names the replay memory {folder.name}/, which is missing")
             return
-        self.memory = ReplayMemory.load(folder)
+        self.memory = ReplayMemory.load(folder, sampler=self._sampler(self.memory.seed))
 
     def committed(self, run_dir: Path, state: Optional[dict]) -> None:
         for old in Path(run_dir).glob("memory*"):

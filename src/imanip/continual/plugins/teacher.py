@@ -33,3 +33,20 @@ class TeacherPlugin(Plugin):
         if "teacher" not in ctx.shared:
             ctx.shared["teacher"] = make_teacher(ctx.module)
         self.teacher = ctx.shared["teacher"]
+
+
+#: which samples of a batch a teacher loss compares
+TEACHER_SAMPLES = ("all", "old")
+
+
+def check_samples(plugin: str, option: str, value: str) -> None:
+    if value not in TEACHER_SAMPLES:
+        raise ValueError(f"{plugin}: {option} must be one of {TEACHER_SAMPLES}, got {value!r}")
+
+
+def compared_skills(ctx: StageContext, samples: str):
+    """The skill ids a teacher loss compares: None for every sample, else the skills
+    learned before the stage."""
+    if samples == "all":
+        return None
+    return [ctx.skill_ids[s] for s in ctx.stage.learned if s not in ctx.stage.new]

@@ -1,0 +1,249 @@
+"""Does the incremental stage learn the new skill and keep the old ones? Print its curves.
+
+    python benchmarks/continual.py --base docs/results/policies/b2_base.pt --new slide_block \\
+        --method imanip --steps 800 --eval-at 0,200,400 --heldout-demos 5 --episodes 25
+
+From a trained base policy (``imanip train``'s or ``learning.py --save``'s ``policy.pt``, no
+prompts yet), it runs the real continual learner (:class:`~imanip.continual.ContinualLearner`)
+on ``B<n>-1N<m>``: a base stage of 0 steps (the method grows, replay fills its memory from the
+base policy), then one incremental stage on the ``--new`` skills with the method (a preset,
+changed by ``--set option=value``), probed by :class:`~imanip.continual.probe.StageProbe`.
+One JSON object per line:
+
+* ``{"curve": ...}`` every ``--log-every`` steps: loss per term, gradient norm, the share of
+  batch rows from the old skills (``replay_share``);
+* ``{"eval": ...}`` at each ``--eval-at`` step and at the end: per skill, old and new, the
+  offline match on ``heldout_keyframes`` (keyframe observations of ``--heldout-demos`` demos
+  from unseen seeds) and ``train_keyframes`` (the training demos' keyframe observations);
+  ``drift``: each parameter group's relative L2 distance from the base; ``buffers_changed``;
+* last, the summary: closed-loop success per stage (``--episodes`` per skill on the
+  evaluation's seeds; the base's is computed once per base file and episode count and kept
+  beside it as ``<base>.eval<N>.json``), Old/New/All, forgetting, trainable parameters,
+  wall times, the hardware and the command. ``--out FILE`` also writes it, as a results file
+  with the curve and the evaluations inside.
+
+The old skills are the base file's (``skills`` in its sidecar) unless ``--old`` says. Demos
+come from ``--data-dir`` (the experiments' cache, recorded there once).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from learning import parse_value  # noqa: E402
+
+
+def method_options(pairs) -> dict:
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"continual.py: --set expects option=value, got {pair!r}")
+        value = value.strip()
+        # "freeze=encoder,decoder": a tuple of groups; anything else as learning.py reads it
+        out[key.strip()] = tuple(v.strip() for v in value.split(",") if v.strip()) if "," in value else parse_value(value)
+    return out
+
+
+def hardware() -> dict:
+    model, flags = platform.processor() or "", set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name") and not model.strip():
+                model = line.split(":", 1)[1].strip()
+            if line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+                break
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    return dict(cpu=model, cores=os.cpu_count(), avx512="avx512f" in flags, amx_bf16="amx_bf16" in flags,
+                torch=torch.__version__, threads=torch.get_num_threads())
+
+
+def base_success(base: Path, skills, episodes: int, max_keyframes: int, workers: int, module, log) -> dict:
+    """The base policy's closed loop on its skills, computed once per base file and episode count."""
+    from imanip.evaluation import evaluate_skills
+    from imanip.files import atomic_write_json, read_json
+
+    cache = base.with_name(f"{base.name}.eval{episodes}.json")
+    digest = _file_digest(base)
+    if cache.is_file():
+        doc = read_json(cache, "base evaluation")
+        if doc.get("sha256") == digest and all(s in doc["success"] for s in skills):
+            log(f"base closed loop from {cache}")
+            return doc
+    log(f"base closed loop: {episodes} episodes x {list(skills)}")
+    res = evaluate_skills(module, list(skills), episodes, max_keyframes=max_keyframes, workers=workers)
+    seconds = res.pop("_seconds", None)
+    doc = dict(sha256=digest, episodes=episodes, seconds=seconds, success={s: r["success"] for s, r in res.items()},
+               detail={s: {k: r[k] for k in ("successes", "episodes", "failures", "per_episode", "by_variation")
+                           if k in r} for s, r in res.items()})
+    atomic_write_json(cache, doc)
+    return doc
+
+
+def _file_digest(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--base", required=True, help="the trained base policy file (no prompts)")
+    p.add_argument("--old", default="", help="comma-separated old skills (default: the base file's skills)")
+    p.add_argument("--new", required=True, help="comma-separated new skills of the incremental stage")
+    p.add_argument("--method", default="imanip", help="a method preset (imanip, finetune, joint, er, tib, ...)")
+    p.add_argument("--set", dest="options", action="append", default=[], metavar="OPTION=VALUE",
+                   help="a method option (Method.configure: selector, per_keyframe, distill_weight, freeze, ...)")
+    p.add_argument("--data-dir", default="runs/data")
+    p.add_argument("--demos", type=int, default=20, help="training demos per skill")
+    p.add_argument("--heldout-demos", type=int, default=5, help="demos per skill from unseen seeds (0: none)")
+    p.add_argument("--heldout-seed", type=int, default=5000)
+    p.add_argument("--steps", type=int, default=800)
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--warmup", type=int, default=200)
+    p.add_argument("--schedule", default="cosine", choices=("cosine", "constant"))
+    p.add_argument("--augment", action="store_true", help="SE(3) augmentation (off, as the cpu budgets)")
+    p.add_argument("--keyframe-share", type=float, default=0.5)
+    p.add_argument("--arrival-radius", type=float, default=0.03)
+    p.add_argument("--eval-at", default="0", help="comma-separated steps of the offline match (the last always)")
+    p.add_argument("--eval-samples", type=int, default=0, help="at most this many keyframe observations per skill (0: all)")
+    p.add_argument("--log-every", type=int, default=50)
+    p.add_argument("--episodes", type=int, default=0, help="closed-loop episodes per skill after the stage (0: none)")
+    p.add_argument("--max-keyframes", type=int, default=25)
+    p.add_argument("--workers", type=int, default=0, help="closed-loop worker processes (0: one per core)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
+    p.add_argument("--run-dir", default="", help="the learner's run folder (default: runs/continual/<method>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    p.add_argument("--save", default="", help="write the policy after the stage here")
+    p.add_argument("--out", default="", help="also write the summary JSON to this file")
+    args = p.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    from imanip.continual import ContinualLearner, LearnerConfig, Scenario
+    from imanip.continual.methods import preset
+    from imanip.continual.metrics import compute_metrics
+    from imanip.continual.probe import StageProbe
+    from imanip.data.dataset import KeyframeDataset  # noqa: F401 (datasets' type)
+    from imanip.evaluation import evaluate_skills
+    from imanip.experiment import prepare_datasets
+    from imanip.registry import skills as registered
+    from imanip.training.checkpoint import load_policy, save_policy
+    from imanip.training.trainer import TrainConfig
+    from learning import keyframe_observations
+
+    def log(msg):
+        print(f"[continual] {msg}", file=sys.stderr, flush=True)
+
+    wall0 = time.perf_counter()
+    base = Path(args.base)
+    if not base.is_file():
+        raise SystemExit(f"continual.py: --base {base}: no such file")
+    base_module, ckpt = load_policy(base)
+    old = [s.strip() for s in args.old.split(",") if s.strip()] or list(ckpt.get("skills") or [])
+    new = [s.strip() for s in args.new.split(",") if s.strip()]
+    if not old:
+        raise SystemExit(f"continual.py: {base} names no skills: give --old")
+    if set(old) & set(new):
+        raise SystemExit(f"continual.py: skills {sorted(set(old) & set(new))} are both old and new")
+    order = old + new
+    registered().check(order)
+    scenario = Scenario.parse(f"B{len(old)}-1N{len(new)}", order, known=registered().classes)
+    try:
+        method = preset(args.method).configure(**method_options(args.options))
+    except ValueError as err:
+        raise SystemExit(f"continual.py: {err}") from None
+
+    datasets = prepare_datasets(order, args.demos, args.data_dir)
+    sets = {"train_keyframes": {s: keyframe_observations(d, args.eval_samples, args.seed) for s, d in datasets.items()}}
+    if args.heldout_demos:
+        held = prepare_datasets(order, args.heldout_demos, args.data_dir, seed=args.heldout_seed)
+        sets = dict(heldout_keyframes={s: keyframe_observations(d, args.eval_samples, args.seed)
+                                       for s, d in held.items()}, **sets)
+    sets = {name: {s: d for s, d in per.items() if d is not None} for name, per in sets.items()}
+
+    eval_at = tuple(sorted({int(s) for s in args.eval_at.split(",") if s.strip()}))
+    probe = StageProbe(at=eval_at, log_every=args.log_every).watch(sets, emit=lambda row: print(json.dumps(row), flush=True))
+    from imanip.continual.methods import Method
+
+    probed = Method(method.name, method.plugins + (probe,))
+    workers = args.workers or os.cpu_count() or 1
+    closed = {}
+
+    def evaluate(module, skills, stage=None):
+        if not args.episodes:
+            return {s: 0.0 for s in skills}
+        if stage == 0:
+            doc = base_success(base, skills, args.episodes, args.max_keyframes, workers, module, log)
+            closed[0] = doc
+            return {s: doc["success"][s] for s in skills}
+        t0 = time.perf_counter()
+        res = evaluate_skills(module, list(skills), args.episodes, max_keyframes=args.max_keyframes, workers=workers)
+        res.pop("_seconds", None)
+        closed[stage] = dict(seconds=round(time.perf_counter() - t0, 1), success={s: r["success"] for s, r in res.items()},
+                             detail={s: {k: r[k] for k in ("successes", "episodes", "failures", "per_episode",
+                                                           "by_variation") if k in r} for s, r in res.items()})
+        return {s: r["success"] for s, r in res.items()}
+
+    train = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup_steps=args.warmup,
+                        schedule=args.schedule, augment=args.augment, seed=args.seed, progress=False)
+    lcfg = LearnerConfig(train=train, base_steps=0, base_policy=str(base), seed=args.seed,
+                         keyframe_share=args.keyframe_share or None, arrival_radius=args.arrival_radius or None)
+    run_dir = Path(args.run_dir or f"runs/continual/{method.name}")
+    if run_dir.exists() and not args.resume:
+        shutil.rmtree(run_dir)
+    print(json.dumps(dict(base=str(base), old=old, new=new, scenario=scenario.spec, method=method.spec(),
+                          train_samples={s: len(d) for s, d in datasets.items()},
+                          probe_samples={n: {s: len(d) for s, d in per.items()} for n, per in sets.items()},
+                          hardware=hardware())), flush=True)
+    learner = ContinualLearner(scenario, probed, datasets, evaluate, run_dir, lcfg, log=log)
+    doc = learner.run(resume=args.resume)
+    if args.save:
+        save_policy(learner.module, args.save, skills=order, bounds=list(datasets[order[0]].meta["bounds"]))
+    probe_rows = next(p for p in learner.plugins if isinstance(p, StageProbe)).rows
+    stages = doc["stages"]
+    summary = dict(
+        scenario=scenario.spec, method=method.spec(), base=str(base), old=old, new=new,
+        closed_loop={t: st["success"] for t, st in enumerate(stages)} if args.episodes else None,
+        closed_loop_detail=closed or None,
+        metrics=compute_metrics(stages) if args.episodes else None,
+        trainable_params=stages[-1]["trainable_params"], total_params=stages[-1]["total_params"],
+        memory=stages[-1].get("memory"), steps=args.steps, stage_seconds=stages[-1]["seconds"],
+        wall_seconds=round(time.perf_counter() - wall0, 1), hardware=hardware(),
+        command="python benchmarks/continual.py " + " ".join(sys.argv[1:] if argv is None else argv),
+        curve=[r["curve"] for r in probe_rows if "curve" in r], evals=[r["eval"] for r in probe_rows if "eval" in r],
+    )
+    line = json.dumps(summary)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(summary, indent=1) + "\n")
+    print(line, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

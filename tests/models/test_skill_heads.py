@@ -1,0 +1,75 @@
+"""Per-skill decoders (VoxelPolicy.add_heads): routed by instruction, growth exact, old rows untouched."""
+
+import pytest
+import torch
+from model_helpers import make_batch, tiny_config
+
+from imanip.models import VoxelPolicy, VoxelPolicyModule
+
+HEADS = [("q", "trans"), ("q", "rot"), ("q", "grip"), ("q", "collision"), "features"]
+NEW = {"push": ["push the red button"]}
+
+
+def _outputs(module, td):
+    with torch.no_grad():
+        out = module(td.clone())
+    return {k: out[k].clone() for k in HEADS}
+
+
+def test_adding_a_head_leaves_outputs_bit_identical_and_is_routed_by_instruction():
+    torch.manual_seed(0)
+    module = VoxelPolicyModule(VoxelPolicy(tiny_config())).eval()
+    td = make_batch(batch=4)  # instructions: cube, drawer, red button, stack
+    ref = _outputs(module, td)
+    module.policy.add_heads(NEW)
+    assert module.policy.route(list(td["instruction"])) == ["", "", "push", ""]
+    after = _outputs(module, td)
+    for k in HEADS:
+        assert torch.equal(ref[k], after[k]), k
+    # Changing the head changes only its own row.
+    with torch.no_grad():
+        for p in module.policy.heads["push"].parameters():
+            p.add_(0.1)
+    moved = _outputs(module, td)
+    for k in HEADS:
+        same = [torch.equal(ref[k][i], moved[k][i]) for i in range(4)]
+        assert same == [True, True, False, True], (k, same)
+
+
+def test_a_mixed_batch_decodes_each_row_as_alone():
+    torch.manual_seed(1)
+    module = VoxelPolicyModule(VoxelPolicy(tiny_config())).eval()
+    module.policy.add_heads(NEW)
+    with torch.no_grad():
+        for p in module.policy.heads["push"].parameters():
+            p.mul_(1.5)
+    td = make_batch(batch=4)
+    together = _outputs(module, td)
+    for i in range(4):
+        alone = _outputs(module, td[i:i + 1])
+        for k in HEADS:
+            torch.testing.assert_close(together[k][i:i + 1], alone[k], rtol=1e-5, atol=1e-5)
+
+
+def test_heads_have_their_groups_replay_into_a_loadable_model_and_bad_requests_are_named():
+    a = VoxelPolicy(tiny_config())
+    a.add_heads(NEW)
+    groups = a.parameter_groups()
+    assert groups["heads"] and not groups["heads_old"]
+    a.add_heads({"stack": ["stack blocks"]})
+    groups = a.parameter_groups()
+    assert {n.split(".")[1] for n, _ in groups["heads"]} == {"stack"}
+    assert {n.split(".")[1] for n, _ in groups["heads_old"]} == {"push"}
+    a.freeze(["decoder", "heads_old"])
+    assert all(not p.requires_grad for _, p in groups["heads_old"] + groups["decoder"])
+    assert all(p.requires_grad for _, p in groups["heads"])
+    b = VoxelPolicy(tiny_config())
+    b.replay_growth(a.growth_log)
+    b.load_state_dict(a.state_dict())
+    assert b.route(["stack blocks", "push the red button", "other"]) == ["stack", "push", ""]
+    with pytest.raises(ValueError, match="already have heads"):
+        a.add_heads(NEW)
+    with pytest.raises(ValueError, match="already routes to 'push'"):
+        a.add_heads({"other": ["push the red button"]})
+    with pytest.raises(ValueError, match="no instructions"):
+        a.add_heads({"empty": []})
