@@ -117,6 +117,7 @@ def main(argv=None) -> int:
                    help="a method option (Method.configure: selector, per_keyframe, distill_weight, freeze, ...)")
     p.add_argument("--data-dir", default="runs/data")
     p.add_argument("--demos", type=int, default=20, help="training demos per skill")
+    p.add_argument("--new-demos", type=int, default=0, help="training demos of each new skill (0: --demos)")
     p.add_argument("--heldout-demos", type=int, default=5, help="demos per skill from unseen seeds (0: none)")
     p.add_argument("--heldout-seed", type=int, default=5000)
     p.add_argument("--steps", type=int, default=800)
@@ -178,7 +179,10 @@ def main(argv=None) -> int:
     except ValueError as err:
         raise SystemExit(f"continual.py: {err}") from None
 
-    datasets = prepare_datasets(order, args.demos, args.data_dir)
+    if args.new_demos < 0 or args.demos < 1:
+        raise SystemExit(f"continual.py: --demos must be >= 1 and --new-demos >= 0, got {args.demos}, {args.new_demos}")
+    datasets = prepare_datasets(old, args.demos, args.data_dir)
+    datasets.update(prepare_datasets(new, args.new_demos or args.demos, args.data_dir))
     sets = {"train_keyframes": {s: keyframe_observations(d, args.eval_samples, args.seed) for s, d in datasets.items()}}
     if args.heldout_demos:
         held = prepare_datasets(order, args.heldout_demos, args.data_dir, seed=args.heldout_seed)

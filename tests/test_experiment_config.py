@@ -47,6 +47,11 @@ def test_unset_method_options_keep_each_methods_own_and_recipe_keys_travel_along
     contrasted = ExperimentConfig(methods=["finetune"], contrast_weight=0.5, contrast_samples=3)
     assert method_from(contrasted, "finetune").plugin("instruction_contrast") == InstructionContrast(0.5, 3)
     assert method_from(ExperimentConfig(contrast_samples=3), "finetune").plugins == ()
+    headed = ExperimentConfig(methods=["imanip"], skill_heads=True, pool="keyframes")
+    assert method_from(headed, "imanip").plugin("heads") is not None
+    assert method_from(headed, "imanip").option("pool") == "keyframes"
+    assert method_from(ExperimentConfig(skill_heads=False), "imanip_heads").plugin("heads") is None
+    assert coerce("skill_heads", "true", None) is True
 
 
 def test_set_values_are_read_as_the_fields_types():

@@ -55,6 +55,13 @@ def test_two_stage_run_end_to_end(datasets, tmp_path, method):
         assert mem == {}
     if method == "imanip":
         assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
+    # every stage's policy is kept, data-only with its sidecar; the last is the final one
+    from imanip.training.checkpoint import load_policy
+
+    kept, ckpt = load_policy(tmp_path / "policies" / "stage_1.pt")
+    assert ckpt["skills"] == ["s0", "s1"] and ckpt["stage"] == 1 and (tmp_path / "policies" / "stage_0.json").is_file()
+    final = learner.module.policy.state_dict()
+    assert all(torch.equal(v, final[k]) for k, v in kept.policy.state_dict().items())
 
 
 @pytest.mark.slow

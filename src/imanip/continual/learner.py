@@ -45,7 +45,7 @@ from ..files import DataFileError, atomic_write_text, folder_lock, load_tensors,
 from ..objectives.action_loss import KeyframeActionLoss
 from ..data.batches import KeyframeBatches
 from ..models.factory import build_policy, policy_state
-from ..training.checkpoint import load_policy
+from ..training.checkpoint import load_policy, save_policy
 from ..training.single import make_policy
 from ..training.trainer import StageTrainer, TrainConfig, seed_everything
 from .methods import Method
@@ -257,6 +257,13 @@ class ContinualLearner:
                 return dict(stopped_at=(stage.index, result.steps))
             self._hook("after_training", ctx)
             module.eval()
+            if dist_utils.is_main():
+                # Each stage's policy stays (data-only, with its sidecar): a later run's
+                # base_policy, imanip eval's input, a video's subject.
+                bounds = self.datasets[self.scenario.skills[0]].meta.get("bounds")
+                save_policy(module, self.out / "policies" / f"stage_{stage.index}.pt", skills=list(stage.learned),
+                            stage=stage.index, method=self.method.spec(), scenario=self.scenario.spec,
+                            **({"bounds": list(bounds)} if bounds is not None else {}))
             success = None
             if dist_utils.is_main():
                 success = {k: float(v) for k, v in self._evaluate(module, stage).items()}

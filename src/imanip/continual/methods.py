@@ -18,6 +18,7 @@ from typing import Any
 
 from .plugins import (
     EWC, FREEZE_POLICIES, PLUGINS, Distillation, Extension, Freeze, JointTraining, LwF, Plugin, Prompts, Replay,
+    SkillHeads,
 )
 
 #: values of a plugin's main option that mean "without this plugin"
@@ -133,6 +134,13 @@ def imanip_method() -> Method:
                              Freeze("encoder+perceiver"), Distillation(0.01)))
 
 
+def imanip_heads() -> Method:
+    """iManip with a decoder of its own per new skill (beyond the paper, plugins/heads.py): the
+    shared decoder, which iManip leaves trainable and through which a shared base forgets,
+    is frozen from the first incremental stage on."""
+    return Method("imanip_heads", imanip_method().plugins + (SkillHeads(),))
+
+
 def r1() -> Method:
     return Method("r1")
 
@@ -147,7 +155,7 @@ def r3() -> Method:
 
 PRESETS = {
     "finetune": finetune, "joint": joint, "er": er, "tib": tib, "ewc": ewc, "lwf": lwf,
-    "imanip": imanip_method, "r1": r1, "r2": r2, "r3": r3,
+    "imanip": imanip_method, "imanip_heads": imanip_heads, "r1": r1, "r2": r2, "r3": r3,
 }
 
 
