@@ -133,7 +133,7 @@ def main(argv=None) -> int:
     p.add_argument("--log-every", type=int, default=50)
     p.add_argument("--episodes", type=int, default=0, help="closed-loop episodes per skill after the stage (0: none)")
     p.add_argument("--max-keyframes", type=int, default=25)
-    p.add_argument("--workers", type=int, default=0, help="closed-loop worker processes (0: one per core)")
+    p.add_argument("--workers", type=int, default=0, help="recording and closed-loop worker processes (0: one per core)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
     p.add_argument("--run-dir", default="", help="the learner's run folder (default: runs/continual/<method>)")
@@ -181,11 +181,12 @@ def main(argv=None) -> int:
 
     if args.new_demos < 0 or args.demos < 1:
         raise SystemExit(f"continual.py: --demos must be >= 1 and --new-demos >= 0, got {args.demos}, {args.new_demos}")
-    datasets = prepare_datasets(old, args.demos, args.data_dir)
-    datasets.update(prepare_datasets(new, args.new_demos or args.demos, args.data_dir))
+    workers = args.workers or os.cpu_count() or 1
+    datasets = prepare_datasets(old, args.demos, args.data_dir, workers=workers)
+    datasets.update(prepare_datasets(new, args.new_demos or args.demos, args.data_dir, workers=workers))
     sets = {"train_keyframes": {s: keyframe_observations(d, args.eval_samples, args.seed) for s, d in datasets.items()}}
     if args.heldout_demos:
-        held = prepare_datasets(order, args.heldout_demos, args.data_dir, seed=args.heldout_seed)
+        held = prepare_datasets(order, args.heldout_demos, args.data_dir, seed=args.heldout_seed, workers=workers)
         sets = dict(heldout_keyframes={s: keyframe_observations(d, args.eval_samples, args.seed)
                                        for s, d in held.items()}, **sets)
     sets = {name: {s: d for s, d in per.items() if d is not None} for name, per in sets.items()}
@@ -195,7 +196,6 @@ def main(argv=None) -> int:
     from imanip.continual.methods import Method
 
     probed = Method(method.name, method.plugins + (probe,))
-    workers = args.workers or os.cpu_count() or 1
     closed = {}
 
     def evaluate(module, skills, stage=None):

@@ -1,15 +1,20 @@
 """Quickstart: a small, real skill-incremental run (the README's main job).
 
-Two base skills, then one new skill (B2-1N1) with iManip: demos recorded by the scripted
-experts in the simulator, the voxel policy trained on them, each stage evaluated in
-closed loop. ``budget=cpu`` (20 demos, 2500 base steps, 800 steps for the new skill,
-``KEYFRAME_SAMPLING``, no augmentation) ended the base stage with open_drawer 50 %,
-turn_tap 80 % on two CPU cores without native bf16 (docs/results.md, "The quickstart");
-``budget=smoke`` takes a few
-minutes (CI); ``budget=paper`` uses the paper's settings.
+Two base skills (open_drawer, turn_tap), then one new skill (slide_block): B2-1N1. Demos are
+recorded by the scripted experts in the simulator and every stage is evaluated in closed
+loop. ``budget=cpu`` starts from the base policy the project trained and ships
+(``docs/results/policies/b2_base.pt``: 20 demos per skill, 2500 steps, its command in the
+sidecar ``b2_base.json``), so the base stage trains 0 steps, and teaches slide_block in 800
+steps with ``imanip_heads`` (iManip with a decoder of its own per new skill; the paper's
+iManip forgets through the shared decoder on this base: docs/results.md, "The continual
+stage"). ``--set base_policy=none --set base_steps=2500`` trains the base here instead (about
+30 minutes more on two cores). ``budget=smoke`` takes a few minutes (CI); ``budget=paper``
+uses the paper's settings.
 
-    imanip run recipes/quickstart.py [--set budget=smoke] [--set methods=imanip,finetune]
+    imanip run recipes/quickstart.py [--set budget=smoke] [--set methods=imanip_heads,imanip,finetune]
 """
+
+from pathlib import Path
 
 from imanip.experiment import EXPERIMENT_KEYS, run_experiment
 from imanip.experiment_config import KEYFRAME_SAMPLING, NO_AUGMENTATION, SMOKE_BUDGET
@@ -18,12 +23,15 @@ CONFIG = dict(
     EXPERIMENT_KEYS,
     scenario="B2-1N1",
     skills=["open_drawer", "turn_tap", "slide_block"],
-    methods=["imanip"],
+    methods=["imanip_heads"],
 )
+
+#: the shared base of open_drawer and turn_tap, trained by benchmarks/learning.py (b2_base.json)
+SHARED_BASE = Path(__file__).resolve().parents[1] / "docs" / "results" / "policies" / "b2_base.pt"
 
 BUDGETS = {
     "smoke": SMOKE_BUDGET,
-    "cpu": dict(demos=20, base_steps=2500, steps=800, batch_size=4, warmup_steps=200, episodes=10, **KEYFRAME_SAMPLING,
+    "cpu": dict(demos=20, base_policy=str(SHARED_BASE), base_steps=0, steps=800, batch_size=4, warmup_steps=200, episodes=10, **KEYFRAME_SAMPLING,
                 **NO_AUGMENTATION),
     "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper",
                   **KEYFRAME_SAMPLING),

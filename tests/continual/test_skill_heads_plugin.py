@@ -59,3 +59,23 @@ def test_old_skill_is_bit_identical_when_only_its_new_head_trains(tmp_path):
     seen = next(p for p in learner.plugins if isinstance(p, _Record)).seen
     assert all(torch.equal(seen["start"]["s0"][k], seen["end"]["s0"][k]) for k in KEYS)
     assert not torch.equal(seen["start"]["s1"][("q", "trans")], seen["end"]["s1"][("q", "trans")])
+
+
+def test_a_stopped_stage_resumes_to_the_same_heads(tmp_path):
+    datasets = {f"s{i}": synthetic_dataset(n=8, seed=i, skill=f"s{i}") for i in range(2)}
+    cfg = LearnerConfig(train=TrainConfig(steps=3, batch_size=2, warmup_steps=1, checkpoint_every=1, progress=False),
+                        stats_batch=4)
+
+    def learner(out):
+        return ContinualLearner(Scenario.parse("B1-1N1", ["s0", "s1"]), preset("imanip_heads").configure(per_keyframe=1),
+                                datasets, offline_evaluator(datasets), out, cfg, log=lambda *_: None)
+
+    full = learner(tmp_path / "full")
+    full.run()
+    part = learner(tmp_path / "part")
+    assert part.run(stop_in_stage=(1, 2)) == {"stopped_at": (1, 2)}
+    resumed = learner(tmp_path / "part")
+    resumed.run(resume=True)
+    a, b = full.module.policy.state_dict(), resumed.module.policy.state_dict()
+    assert set(a) == set(b) and any(k.startswith("heads.s1.") for k in a)
+    assert all(torch.equal(a[k], b[k]) for k in a)
