@@ -56,11 +56,12 @@ def test_quickstart_smoke_end_to_end(simulator, tmp_path):
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert "report:" in out.stdout and "| **All** |" in out.stdout
-    doc = json.loads((tmp_path / "run" / "imanip_seed0" / "results.json").read_text())
+    doc = json.loads((tmp_path / "run" / "imanip_heads_seed0" / "results.json").read_text())
     assert doc["scenario"] == "B2-1N1" and len(doc["stages"]) == 2
     assert set(doc["stages"][1]["success"]) == {"open_drawer", "turn_tap", "slide_block"}
     assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
-    assert (tmp_path / "run" / "imanip_seed0" / "report.md").is_file()
+    assert (tmp_path / "run" / "imanip_heads_seed0" / "report.md").is_file()
+    assert (tmp_path / "run" / "imanip_heads_seed0" / "policies" / "stage_1.pt").is_file()
 
 
 def test_policy_digest_tells_policies_apart():
