@@ -58,14 +58,11 @@ def hardware() -> dict:
     model, flags = platform.processor() or "", set()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name") and not model.strip():
-                model = line.split(":", 1)[1].strip()
-            if line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-                break
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and not flags:
+                model = value.strip()
+            elif key.strip() == "flags":
+                flags = set(value.split())
                 break
     except OSError:
         pass
@@ -75,13 +72,21 @@ def hardware() -> dict:
                 torch=torch.__version__, threads=torch.get_num_threads())
 
 
+DETAIL_KEYS = ("successes", "episodes", "failures", "per_episode", "by_variation")
+
+
+def closed_loop_detail(res: dict) -> dict:
+    """Per skill, what evaluate_skills reports beside the rate (its ``_seconds`` left out)."""
+    return {s: {k: r[k] for k in DETAIL_KEYS if k in r} for s, r in res.items() if not s.startswith("_")}
+
+
 def base_success(base: Path, skills, episodes: int, max_keyframes: int, workers: int, module, log) -> dict:
     """The base policy's closed loop on its skills, computed once per base file and episode count."""
     from imanip.evaluation import evaluate_skills
-    from imanip.files import atomic_write_json, read_json
+    from imanip.files import atomic_write_json, read_json, sha256
 
     cache = base.with_name(f"{base.name}.eval{episodes}.json")
-    digest = _file_digest(base)
+    digest = sha256(base)
     if cache.is_file():
         doc = read_json(cache, "base evaluation")
         if doc.get("sha256") == digest and all(s in doc["success"] for s in skills):
@@ -91,20 +96,9 @@ def base_success(base: Path, skills, episodes: int, max_keyframes: int, workers:
     res = evaluate_skills(module, list(skills), episodes, max_keyframes=max_keyframes, workers=workers)
     seconds = res.pop("_seconds", None)
     doc = dict(sha256=digest, episodes=episodes, seconds=seconds, success={s: r["success"] for s, r in res.items()},
-               detail={s: {k: r[k] for k in ("successes", "episodes", "failures", "per_episode", "by_variation")
-                           if k in r} for s, r in res.items()})
+               detail=closed_loop_detail(res))
     atomic_write_json(cache, doc)
     return doc
-
-
-def _file_digest(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def main(argv=None) -> int:
@@ -149,7 +143,6 @@ def main(argv=None) -> int:
     from imanip.continual.methods import preset
     from imanip.continual.metrics import compute_metrics
     from imanip.continual.probe import StageProbe
-    from imanip.data.dataset import KeyframeDataset  # noqa: F401 (datasets' type)
     from imanip.evaluation import evaluate_skills
     from imanip.experiment import prepare_datasets
     from imanip.registry import skills as registered
@@ -209,8 +202,7 @@ def main(argv=None) -> int:
         res = evaluate_skills(module, list(skills), args.episodes, max_keyframes=args.max_keyframes, workers=workers)
         res.pop("_seconds", None)
         closed[stage] = dict(seconds=round(time.perf_counter() - t0, 1), success={s: r["success"] for s, r in res.items()},
-                             detail={s: {k: r[k] for k in ("successes", "episodes", "failures", "per_episode",
-                                                           "by_variation") if k in r} for s, r in res.items()})
+                             detail=closed_loop_detail(res))
         return {s: r["success"] for s, r in res.items()}
 
     train = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup_steps=args.warmup,
@@ -219,6 +211,7 @@ def main(argv=None) -> int:
                          keyframe_share=args.keyframe_share or None, arrival_radius=args.arrival_radius or None)
     run_dir = Path(args.run_dir or f"runs/continual/{method.name}")
     if run_dir.exists() and not args.resume:
+        log(f"removing the previous run in {run_dir} (--resume continues it instead)")
         shutil.rmtree(run_dir)
     print(json.dumps(dict(base=str(base), old=old, new=new, scenario=scenario.spec, method=method.spec(),
                           train_samples={s: len(d) for s, d in datasets.items()},

@@ -257,6 +257,7 @@ class ContinualLearner:
                 return dict(stopped_at=(stage.index, result.steps))
             self._hook("after_training", ctx)
             module.eval()
+            success = None
             if dist_utils.is_main():
                 # Each stage's policy stays (data-only, with its sidecar): a later run's
                 # base_policy, imanip eval's input, a video's subject.
@@ -264,8 +265,6 @@ class ContinualLearner:
                 save_policy(module, self.out / "policies" / f"stage_{stage.index}.pt", skills=list(stage.learned),
                             stage=stage.index, method=self.method.spec(), scenario=self.scenario.spec,
                             **({"bounds": list(bounds)} if bounds is not None else {}))
-            success = None
-            if dist_utils.is_main():
                 success = {k: float(v) for k, v in self._evaluate(module, stage).items()}
             success = dist_utils.broadcast_object(success)
             record = dict(

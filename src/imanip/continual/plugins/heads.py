@@ -30,7 +30,7 @@ def skill_instructions(skill: str, dataset=None) -> list[str]:
         from ...registry import skills as registered
 
         cls = registered().classes.get(skill)
-    except Exception:  # the suite is optional for synthetic skills
+    except ValueError:  # no importable suite: the demos' instructions are all there is
         cls = None
     if cls is not None:
         texts.update(cls.instruction_for(v) for v in range(len(cls.variations())))
