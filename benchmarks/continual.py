@@ -112,6 +112,8 @@ def main(argv=None) -> int:
     p.add_argument("--data-dir", default="runs/data")
     p.add_argument("--demos", type=int, default=20, help="training demos per skill")
     p.add_argument("--new-demos", type=int, default=0, help="training demos of each new skill (0: --demos)")
+    p.add_argument("--new-variations-per-scene", type=int, default=1, metavar="K",
+                   help="record each scene of a new skill in K of its variations (K scenes fewer, same demo count)")
     p.add_argument("--heldout-demos", type=int, default=5, help="demos per skill from unseen seeds (0: none)")
     p.add_argument("--heldout-seed", type=int, default=5000)
     p.add_argument("--steps", type=int, default=800)
@@ -176,7 +178,10 @@ def main(argv=None) -> int:
         raise SystemExit(f"continual.py: --demos must be >= 1 and --new-demos >= 0, got {args.demos}, {args.new_demos}")
     workers = args.workers or os.cpu_count() or 1
     datasets = prepare_datasets(old, args.demos, args.data_dir, workers=workers)
-    datasets.update(prepare_datasets(new, args.new_demos or args.demos, args.data_dir, workers=workers))
+    if args.new_variations_per_scene < 1:
+        raise SystemExit(f"continual.py: --new-variations-per-scene must be >= 1, got {args.new_variations_per_scene}")
+    datasets.update(prepare_datasets(new, args.new_demos or args.demos, args.data_dir, workers=workers,
+                                     variations_per_scene=args.new_variations_per_scene))
     sets = {"train_keyframes": {s: keyframe_observations(d, args.eval_samples, args.seed) for s, d in datasets.items()}}
     if args.heldout_demos:
         held = prepare_datasets(order, args.heldout_demos, args.data_dir, seed=args.heldout_seed, workers=workers)

@@ -298,7 +298,10 @@ def _cmd_run(args) -> int:
 
     try:
         recipe = load_recipe(args.recipe)
-        cfg = resolve_config(recipe, (args.set or []) + (["overwrite=true"] if args.overwrite else []))
+        flags = (["overwrite=true"] if args.overwrite else []) + (
+            [f"stop_after_stage={args.stop_after_stage}"] if args.stop_after_stage is not None else []) + (
+            [f"eval_cache={args.eval_cache}"] if args.eval_cache is not None else [])
+        cfg = resolve_config(recipe, (args.set or []) + flags)
     except (FileNotFoundError, ValueError) as exc:
         return _fail("run", exc)
     out = args.out or f"runs/{Path(args.recipe).stem}_{cfg.get('budget', 'cpu')}"
@@ -314,8 +317,8 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from .experiment import finish_run
     from .report.compare import compare_runs, comparison_table, load_run
+    from .report.paired import paired_comparison, paired_table
     from .report.tables import markdown_report
 
     try:
@@ -330,6 +333,10 @@ def _cmd_report(args) -> int:
             return _fail("report", ValueError(f"{given} and {seen[real]} are the same run ({real})"))
         seen[real] = given
     if len(docs) == 1:
+        from .experiment import finish_run  # the plots need the experiment stack; comparisons do not
+
+        if args.paired:
+            print("imanip report: --paired needs two or more runs; reporting the one run", file=sys.stderr)
         doc = docs[0]
         if args.json:
             print(json.dumps({k: v for k, v in doc.items() if k != "path"}))
@@ -344,10 +351,19 @@ def _cmd_report(args) -> int:
                 print(f"imanip report: could not write into {run_dir} ({exc.strerror})", file=sys.stderr)
         return 0
     table = compare_runs(docs)
+    paired = None
+    if args.paired:
+        try:
+            paired = paired_comparison(docs)
+        except ValueError as exc:
+            return _fail("report", exc)
     if args.json:
-        print(json.dumps(table))
+        print(json.dumps(table if paired is None else dict(table, paired=paired)))
     else:
         print(comparison_table(table))
+        if paired is not None:
+            print()
+            print(paired_table(paired))
     return 0
 
 
@@ -464,6 +480,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the runs found in --out")
     p.add_argument("--overwrite", action="store_true",
                    help="replace this experiment's earlier runs in --out (nothing else there is touched)")
+    p.add_argument("--stop-after-stage", type=int, default=None, metavar="K",
+                   help="end every run once stage K is trained, evaluated and saved; --resume continues it")
+    p.add_argument("--eval-cache", default=None, metavar="DIR",
+                   help="keep closed-loop results in DIR (default OUT/eval_cache; 'none': off)")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("report", help="report one run, or compare several")
@@ -471,6 +491,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.add_argument("--write", action="store_true",
                    help="also (re)write the run's report.md and plots/ (default: only print)")
+    p.add_argument("--paired", action="store_true",
+                   help="with several runs, also compare every two methods of a scenario episode by episode "
+                        "(same evaluation seeds; runs matched on their seed): difference, 95 %% interval, "
+                        "McNemar's exact test")
     p.set_defaults(func=_cmd_report)
     return parser
 

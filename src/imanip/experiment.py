@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Optional
 
-from .experiment_config import EXPERIMENT_KEYS, ExperimentConfig  # noqa: F401 (EXPERIMENT_KEYS: for recipes)
+from .experiment_config import EVAL_CACHE, EXPERIMENT_KEYS, ExperimentConfig  # noqa: F401 (EXPERIMENT_KEYS: for recipes)
 from . import distributed as dist_utils
 from .continual import ContinualLearner, LearnerConfig, Scenario
 from .continual.methods import preset
@@ -108,22 +108,46 @@ def policy_digest(module) -> str:
     return h.hexdigest()
 
 
-def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: int = 0, candidates: int = 1):
-    """Closed-loop success per skill. Results are remembered per (policy digest, skill): methods
-    that start from the same base policy evaluate its stage once (the seeds are fixed, so a
-    second evaluation would repeat the first exactly).
+def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: int = 0, candidates: int = 1,
+                  cache_dir=None, log=None):
+    """Closed-loop results per skill, as :func:`~imanip.evaluation.evaluate_skills` gives
+    them (rate and per-episode lists). Results are remembered per (policy outputs, skill):
+    the seeds are fixed, so a second evaluation would repeat the first exactly, and methods
+    that start from the same base policy, or grow it without changing what it answers
+    (:func:`~imanip.evaluation.cache.outputs_fingerprint`), evaluate each stage once.
+
+    ``cache_dir``: keep them in that folder (:class:`~imanip.evaluation.cache.EvalCache`)
+    rather than in this process only, so later processes (another method, a resumed run)
+    read them; ``log`` (this module's by default) names each result read from there.
 
     ``videos``: film that many episodes per skill per stage into ``RUN/videos/stage_<t>/``
     and send them to the run's logger (the learner passes ``stage``, ``out``, ``logger``)."""
     from tqdm import tqdm
 
-    cache: dict = {}
+    from .evaluation.cache import EvalCache, outputs_fingerprint
+
+    say = log if log is not None else globals()["log"]  # the parameter hides the module's log
+    memory: dict = {}
+    disk = EvalCache(cache_dir, log=say) if cache_dir is not None else None
+    settings = dict(max_keyframes=max_keyframes, candidates=candidates)
+
+    def lookup(fingerprint, skill):
+        if (fingerprint, skill) in memory:
+            return memory[(fingerprint, skill)]
+        if disk is None:
+            return None
+        found = disk.get(fingerprint, skill, episodes, **settings)
+        if found is not None:
+            say(f"evaluation cache: {skill} from {disk.path(fingerprint, skill, episodes, **settings)}")
+            memory[(fingerprint, skill)] = found
+        return found
 
     def evaluate(module, skills, stage=None, out=None, logger=None):
-        digest = policy_digest(module)
+        fingerprints = {s: outputs_fingerprint(module, s) for s in skills}
         filming = bool(videos) and out is not None and stage is not None
         # A cached result has no video: film again rather than skip the stage's videos.
-        known = {s: cache[(digest, s)] for s in skills if (digest, s) in cache and not filming}
+        known = {} if filming else {s: lookup(fingerprints[s], s) for s in skills}
+        known = {s: r for s, r in known.items() if r is not None}
         todo = [s for s in skills if s not in known]
         if not todo:
             return known
@@ -148,8 +172,12 @@ def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: 
                 for k, path in enumerate(res[s].get("videos", [])):
                     logger.log_video(f"video/{s}_{k}", read_video(path)[None], step=int(stage))
         for s in todo:
-            cache[(digest, s)] = res[s]["success"]
-        return {s: known[s] if s in known else res[s]["success"] for s in skills}
+            kept = {k: v for k, v in res[s].items() if k != "videos"}
+            memory[(fingerprints[s], s)] = kept
+            if disk is not None:
+                disk.put(fingerprints[s], s, episodes, kept, **settings)
+        # Rates with their episodes: the learner keeps the per-episode outcomes.
+        return {s: known[s] if s in known else res[s] for s in skills}
 
     return evaluate
 
@@ -210,12 +238,23 @@ def finish_run(doc: dict, run_dir: Path) -> Path:
     return report
 
 
-def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool = False) -> list[dict]:
+#: experiment keys that do not change what a run computes: resuming may change them
+NOT_SETTINGS = frozenset({"methods", "seeds", "overwrite", "logger", "videos", "eval_cache", "data_dir",
+                          "stop_after_stage"})
+
+
+def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool = False,
+                   stop_after_stage: Optional[int] = None) -> list[dict]:
     """Run every method x seed of ``cfg`` (an :class:`ExperimentConfig` or its dict) on its
     scenario; returns the runs' results.
 
     ``out`` must be empty, or hold this experiment's own runs and ``resume`` (continue
-    them) or ``overwrite`` (delete those runs, nothing else) be given.
+    them) or ``overwrite`` (delete those runs, nothing else) be given. A run resumed under
+    other settings (steps, episodes, skill order...) is refused, naming the keys.
+
+    ``stop_after_stage=K`` (or the experiment key of that name): every run ends once its
+    stage ``K`` is trained, evaluated and saved (one piece of a study); ``resume``
+    continues them from stage ``K + 1``.
 
     Under ``torchrun`` every rank calls this: rank 0 records the demos (the others load
     them), and writes results, reports and plots.
@@ -224,10 +263,14 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
     out = Path(out)
 
     cfg = ExperimentConfig.from_dict(cfg)
+    if stop_after_stage is None:
+        stop_after_stage = cfg.stop_after_stage
     scenario = Scenario.parse(cfg.scenario, skill_order(cfg), known=skills().classes)
+    if stop_after_stage is not None and stop_after_stage >= len(scenario):
+        raise ValueError(f"stop_after_stage {stop_after_stage}: {scenario.spec} has stages 0..{len(scenario) - 1}")
     methods = [method_from(cfg, m) for m in cfg.methods]
     if dist_utils.is_main():
-        owned = [f"{m.name}_seed{seed}" for m in methods for seed in cfg.seeds] + ["comparison.md"]
+        owned = [f"{m.name}_seed{seed}" for m in methods for seed in cfg.seeds] + ["comparison.md", EVAL_CACHE]
         claim_output(out, owned, overwrite=overwrite or cfg.overwrite, command="imanip run",
                      resumable=resume)
     dist_utils.barrier()
@@ -237,7 +280,8 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                                     variation_order=cfg.variation_order,
                                     workers=1 if dist_utils.world_size() > 1 else (os.cpu_count() or 1))
     main = dist_utils.is_main()
-    evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates)
+    evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates,
+                             cache_dir=cfg.eval_cache_dir(out), log=log)
     docs = []
     for method in methods:
         for seed in cfg.seeds:
@@ -246,8 +290,12 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                 raise ValueError(f"{run_dir}: holds results from another run; choose another --out")
             done = run_dir / "run.pt"
             if done.exists() and resume:
-                if load_tensors(done, "run checkpoint").get("completed") == len(scenario):
-                    docs.append(read_json(run_dir / "results.json", "results file"))
+                completed = load_tensors(done, "run checkpoint").get("completed")
+                if completed == len(scenario) or (stop_after_stage is not None and completed > stop_after_stage):
+                    kept = read_json(run_dir / "results.json", "results file")
+                    if completed < len(scenario):
+                        kept["stopped_after_stage"] = completed - 1
+                    docs.append(kept)
                     if main:
                         log(f"{run_dir}: already complete")
                     continue
@@ -263,18 +311,25 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
             learner = ContinualLearner(
                 scenario, method, datasets, evaluate, run_dir,
                 lcfg, logger=make_logger(cfg.logger, run_dir, f"{method.name}_seed{seed}"), log=log,
+                settings={k: v for k, v in cfg.to_dict().items() if k not in NOT_SETTINGS},
             )
-            doc = learner.run(resume=resume)
+            doc = learner.run(resume=resume, stop_after_stage=stop_after_stage)
             doc["config"] = cfg.to_dict()
             docs.append(doc)
             if not main:
                 continue
 
             atomic_write_json(run_dir / "results.json", doc)
-            report = finish_run(doc, run_dir)
             print(f"\n{method.name} (seed {seed}) on {scenario.spec}\n")
             print(success_table(doc))
+            if "stopped_after_stage" in doc:
+                print(f"\nstopped after stage {doc['stopped_after_stage']}: the same command with --resume "
+                      "continues it")
+                continue
+            report = finish_run(doc, run_dir)
             print(f"\nreport: {report}")
+    if any("stopped_after_stage" in d for d in docs):
+        return docs
     if len(docs) > 1 and main:
         table = comparison_table(compare_runs(docs))
 

@@ -5,7 +5,9 @@ Recipes and ``--set key=value`` still speak in plain dicts (``CONFIG``, ``BUDGET
 checks every name a user can get wrong (methods, selector, freezing policy, policy size,
 logger, scenario form) and every range, listing the allowed values. Keys a recipe adds for
 itself (``selectors``, ``orders``, ...) travel in ``extra``. A method option left at
-``None`` keeps each method's own value.
+``None`` keeps each method's own value. ``eval_cache`` keeps closed-loop results on disk,
+by default beside the runs (``OUT/eval_cache``), so another process or method evaluating
+the same policy reads them instead of simulating again.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import dataclasses
 import re
 import typing
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Optional
 
 from .continual.methods import PRESETS
@@ -24,6 +27,8 @@ from .data.selectors import SELECTORS
 from .models.factory import SIZES
 
 LOGGERS = ("csv", "tensorboard", "wandb", "none", "")
+#: the evaluation cache's folder inside the experiment's OUT when ``eval_cache`` is ""
+EVAL_CACHE = "eval_cache"
 #: the values older configs used for "the method's own value"
 _LEGACY_UNSET = (-1, -1.0, "")
 
@@ -93,6 +98,12 @@ class ExperimentConfig:
     overwrite: bool = False
     #: rollout videos per skill per stage (RUN/videos/, and the logger)
     videos: int = 0
+    #: where closed-loop results are kept across processes and methods (imanip.evaluation.cache):
+    #: "" -> OUT/eval_cache, "none" -> in each process only, else that folder (runs may share one)
+    eval_cache: str = ""
+    #: end every run once this stage is trained, evaluated and saved (a piece of a study;
+    #: --resume continues it); None: run every stage
+    stop_after_stage: Optional[int] = None
     #: keys a recipe defines for itself
     extra: dict = field(default_factory=dict)
 
@@ -103,6 +114,15 @@ class ExperimentConfig:
             raise ValueError(f"methods {unknown or '[]'}: choose from {sorted(PRESETS)}")
         if self.policy not in SIZES:
             raise ValueError(f"policy {self.policy!r}: choose one of {sorted(SIZES)}")
+        if self.eval_cache is None:  # from_dict reads "" as unset: here that is the default folder
+            self.eval_cache = ""
+        if not isinstance(self.eval_cache, str):
+            raise ValueError(f"eval_cache must be a folder path, \"\" (OUT/{EVAL_CACHE}) or \"none\", "
+                             f"got {self.eval_cache!r}")
+        if self.stop_after_stage is not None and (isinstance(self.stop_after_stage, bool)
+                                                  or not isinstance(self.stop_after_stage, int)
+                                                  or self.stop_after_stage < 0):
+            raise ValueError(f"stop_after_stage must be a stage index >= 0, got {self.stop_after_stage!r}")
         if self.logger not in LOGGERS:
             raise ValueError(f"logger {self.logger!r}: choose one of csv, tensorboard, wandb, none")
         if not re.fullmatch(r"B\d+(-\d+N\d+)?", self.scenario):
@@ -164,6 +184,13 @@ class ExperimentConfig:
     def to_dict(self) -> dict:
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "extra"}
         return dict(out, **self.extra)
+
+    def eval_cache_dir(self, out) -> Optional[Path]:
+        """The folder closed-loop results are kept in for an experiment written to ``out``
+        (None: ``eval_cache`` is "none")."""
+        if self.eval_cache == "none":
+            return None
+        return Path(self.eval_cache) if self.eval_cache else Path(out) / EVAL_CACHE
 
     def method_options(self) -> dict:
         """The method options that were set, as ``Method.configure`` takes them."""

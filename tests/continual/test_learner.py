@@ -245,3 +245,58 @@ def test_the_stage_loss_trains_on_the_configured_soft_targets(datasets, tmp_path
     ContinualLearner(scenario, preset("finetune"), datasets, offline_evaluator(datasets), tmp_path,
                      LearnerConfig(train=train, stats_batch=4), log=lambda *_: None).run()
     assert built == [(1.5, 0.5), (1.5, 0.5)]  # one stage loss per stage
+
+
+def test_a_run_stops_at_a_stage_boundary_and_resumes_from_there(datasets, tmp_path):
+    from imanip.continual.learner import ContinualLearner as CL
+
+    first = _learner(datasets, tmp_path, method="finetune", steps=2).run(stop_after_stage=1)
+    assert first["stopped_after_stage"] == 1 and len(first["stages"]) == 2
+    done = json.loads((tmp_path / "run.json").read_text())
+    assert done["completed"] == 2
+    rest = _learner(datasets, tmp_path, method="finetune", steps=2).run(resume=True)
+    assert "stopped_after_stage" not in rest and len(rest["stages"]) == 3
+    assert rest["stages"][:2] == first["stages"]
+    with pytest.raises(ValueError, match=r"stop_after_stage must name a stage in 0\.\.2, got 3"):
+        CL(Scenario.parse("B1-2N1", ["s0", "s1", "s2"]), preset("finetune"), datasets, offline_evaluator(datasets),
+           tmp_path / "other", _config(2), log=lambda *_: None).run(stop_after_stage=3)
+
+
+def test_resuming_under_other_settings_is_refused_naming_the_keys(datasets, tmp_path):
+    _learner(datasets, tmp_path, method="finetune", steps=2).run(stop_after_stage=0)
+    with pytest.raises(ValueError, match=r"Differs: train\.steps: 2 -> 3"):
+        _learner(datasets, tmp_path, method="finetune", steps=3).run(resume=True)
+    scenario = Scenario.parse("B1-2N1", ["s0", "s2", "s1"])
+    other_order = ContinualLearner(scenario, preset("finetune"), datasets, offline_evaluator(datasets), tmp_path,
+                                   _config(2), log=lambda *_: None, settings=dict(episodes=25))
+    with pytest.raises(ValueError) as err:
+        other_order.run(resume=True)
+    # the scenario string is the same; the order and the caller's settings are named
+    assert 'skills: ["s0", "s1", "s2"] -> ["s0", "s2", "s1"]' in str(err.value)
+    assert "experiment.episodes: (unset) -> 25" in str(err.value)
+    # what only changes reporting may differ
+    quiet = _config(2)
+    quiet.train.log_every, quiet.train.progress = 1000, True
+    ContinualLearner(Scenario.parse("B1-2N1", ["s0", "s1", "s2"]), preset("finetune"), datasets,
+                     offline_evaluator(datasets), tmp_path, quiet, log=lambda *_: None).run(resume=True)
+
+
+def test_per_episode_outcomes_are_kept_in_each_stage(datasets, tmp_path):
+    calls = []
+
+    def evaluate(module, skills):
+        calls.append(list(skills))
+        # one skill answers with its episodes, the other with a bare rate
+        return {s: (dict(success=0.5, per_episode=[True, False], per_episode_seed=[7, 8],
+                         per_episode_variation=[0, 1], per_episode_keyframes=[3, 25],
+                         per_episode_reason=[None, "looping"]) if s == "s0" else 0.25) for s in skills}
+
+    scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
+    doc = ContinualLearner(scenario, preset("finetune"), datasets, evaluate, tmp_path, _config(2),
+                           log=lambda *_: None).run()
+    assert calls == [["s0"], ["s0", "s1"]]
+    last = doc["stages"][1]
+    assert last["success"] == {"s0": 0.5, "s1": 0.25}
+    assert last["outcomes"] == {"s0": dict(seed=[7, 8], variation=[0, 1], success=[True, False], keyframes=[3, 25],
+                                           reason=[None, "looping"])}
+    assert json.loads((tmp_path / "results.json").read_text())["stages"][1]["outcomes"]["s0"]["seed"] == [7, 8]

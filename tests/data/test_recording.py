@@ -130,8 +130,9 @@ def test_worker_processes_record_the_same_demos(recorded):
     par, par_meta, stats = record_skill("open_drawer", 2, seed=0, workers=2)
     assert par_meta["seeds"] == meta["seeds"] and par_meta["keyframes"] == meta["keyframes"]
     assert stats.attempted == 2 and torch.equal(par["episode"], samples["episode"])
-    assert torch.equal(par["action", "trans_idx"], samples["action", "trans_idx"])
-    assert (par["obs", "rgb"].float() - samples["obs", "rgb"].float()).abs().mean() < 1.0
+    # Planning is seeded per episode: another process records the very same samples.
+    for key in samples.keys(include_nested=True, leaves_only=True):
+        assert torch.equal(par[key], samples[key]), key
 
 
 def test_replay_command(recorded, capsys):

@@ -8,23 +8,24 @@ pytestmark = pytest.mark.sim
 
 
 @pytest.mark.slow
-def test_episodes_are_reproducible_and_workers_do_not_change_results(simulator):
-    module = make_policy("cpu", seed=0)
+@pytest.mark.parametrize("planner", ["screw", "auto"])
+def test_episodes_are_reproducible_and_workers_do_not_change_results(simulator, planner):
+    # "auto" plans with RRT-Connect where screw motions fail; it and the IK's random restarts
+    # are seeded from each episode's seed, so what a worker ran before changes nothing.
+    module = make_policy("cpu", seed=0 if planner == "screw" else 1)
     # Workers compute with one thread each; bf16 sums depend on how a reduction is split over
     # threads, and an untrained policy's near-tied logits would turn that into another keyframe.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    # Two skills, so a worker process switches environments between its episodes.
+    kwargs = dict(episodes=3, max_keyframes=2 if planner == "screw" else 3, executor_kwargs=dict(planner=planner))
     try:
-        # Screw motions only: RRT-Connect's random stream is process-wide and cannot be seeded.
-        # Two skills, so a worker process switches environments between its episodes.
-        one = evaluate_skills(module, ["open_drawer", "turn_tap"], episodes=3, max_keyframes=2, workers=1,
-                              executor_kwargs=dict(planner="screw"))
+        one = evaluate_skills(module, ["open_drawer", "turn_tap"], workers=1, **kwargs)
     finally:
         torch.set_num_threads(threads)
-    two = evaluate_skills(module, ["open_drawer", "turn_tap"], episodes=3, max_keyframes=2, workers=2,
-                          executor_kwargs=dict(planner="screw"))
+    two = evaluate_skills(module, ["open_drawer", "turn_tap"], workers=2, **kwargs)
     for skill in ("open_drawer", "turn_tap"):
-        for key in ("per_episode", "per_episode_keyframes", "per_episode_reason", "successes"):
+        for key in ("per_episode", "per_episode_keyframes", "per_episode_reason", "successes", "per_episode_seed"):
             assert one[skill][key] == two[skill][key], (skill, key)
         assert len(two[skill]["per_episode"]) == 3 and 0 <= one[skill]["success"] <= 1
 

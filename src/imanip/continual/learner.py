@@ -52,8 +52,36 @@ from .methods import Method
 from .metrics import compute_metrics
 from .plugins import Plugin, StageContext
 from .scenario import Scenario
+from .settings import run_settings, settings_diff
 
-Evaluator = Callable[[object, list], Mapping[str, float]]
+#: ``evaluate(module, skills) -> {skill: rate}``, or ``{skill: {"success": rate, ...}}`` with
+#: per-episode lists (``per_episode``, ``per_episode_seed``, ``per_episode_variation``,
+#: ``per_episode_keyframes``, ``per_episode_reason``) that the stage's record keeps.
+Evaluator = Callable[[object, list], Mapping[str, object]]
+
+OUTCOME_FIELDS = (("seed", "per_episode_seed"), ("variation", "per_episode_variation"), ("success", "per_episode"),
+                  ("keyframes", "per_episode_keyframes"), ("reason", "per_episode_reason"))
+
+
+def split_evaluation(result: Mapping) -> tuple[dict, dict]:
+    """An evaluator's answer -> (rate per skill, per-episode outcomes per skill).
+
+    Outcomes are kept for the skills whose answer lists its episodes: ``{"seed": [...],
+    "variation": [...], "success": [...], "keyframes": [...], "reason": [...]}`` (the fields
+    it gave), the same seeds across methods making paired comparisons possible."""
+    rates, outcomes = {}, {}
+    for skill, value in result.items():
+        if isinstance(value, Mapping):
+            if "success" not in value:
+                raise ValueError(f"evaluator: the answer for {skill!r} has no 'success' rate (keys {sorted(value)})")
+            rates[skill] = float(value["success"])
+            rows = {name: list(value[key]) for name, key in OUTCOME_FIELDS if key in value}
+            if "success" in rows:
+                rows["success"] = [bool(x) for x in rows["success"]]
+                outcomes[skill] = rows
+        else:
+            rates[skill] = float(value)
+    return rates, outcomes
 
 
 @dataclass
@@ -92,7 +120,10 @@ class ContinualLearner:
     :mod:`imanip.continual.plugins.base` for the hooks and their order)."""
 
     def __init__(self, scenario: Scenario, method: Method, datasets: Mapping, evaluate: Evaluator,
-                 out: str | Path, config: LearnerConfig = LearnerConfig(), logger=None, log: Callable = print):
+                 out: str | Path, config: LearnerConfig = LearnerConfig(), logger=None, log: Callable = print,
+                 settings: Optional[Mapping] = None):
+        """``settings``: what else decides the run's outcome (demos, episodes, ...), stored with
+        the skill order and ``config``; resuming under other settings is refused."""
         missing = [s for s in scenario.skills if s not in datasets]
         if missing:
             raise ValueError(f"ContinualLearner: no dataset for skills {missing}")
@@ -105,6 +136,7 @@ class ContinualLearner:
         self.logger = logger
         self.log = log
         self.skill_ids = {s: i for i, s in enumerate(scenario.skills)}
+        self.settings = run_settings(scenario.skills, config, settings)
 
     # -- pieces ---------------------------------------------------------------------------
     def _new_policy(self):
@@ -145,10 +177,10 @@ class ContinualLearner:
         policy = policy_state(module)
         save_described(
             dict(completed=completed, policy=policy, plugins=plugins, results=results, method=spec,
-                 scenario=self.scenario.spec),
+                 scenario=self.scenario.spec, settings=self.settings),
             self.out / "run.pt",
             dict(kind="imanip.run", completed=completed, method=spec, scenario=self.scenario.spec,
-                 policy_config=policy["config"], seed=self.config.seed),
+                 policy_config=policy["config"], seed=self.config.seed, settings=self.settings),
         )
         for p in self.plugins:
             p.committed(self.out, plugins[p.kind or type(p).__name__])
@@ -181,6 +213,11 @@ class ContinualLearner:
                 f"{run_file}: holds {state['method']['name']} {state['method'].get('plugins')} on {state['scenario']}, "
                 f"not {spec['name']} {spec['plugins']} on {self.scenario.spec}"
             )
+        # Checkpoints from before settings were stored resume on the scenario and method alone.
+        changed = settings_diff(state["settings"], self.settings) if "settings" in state else []
+        if changed:
+            raise ValueError(f"{run_file}: the run was started with other settings; resume it with the same "
+                             "configuration, or start a new run in another folder. Differs: " + "; ".join(changed))
         module = build_policy(state["policy"], str(run_file))
         for p in self.plugins:
             p.load(self.out, state["plugins"].get(p.kind or type(p).__name__))
@@ -191,9 +228,17 @@ class ContinualLearner:
         return completed, state["results"], module
 
     # -- the loop -------------------------------------------------------------------------
-    def run(self, resume: bool = False, stop_in_stage: Optional[tuple[int, int]] = None) -> dict:
+    def run(self, resume: bool = False, stop_in_stage: Optional[tuple[int, int]] = None,
+            stop_after_stage: Optional[int] = None) -> dict:
         """Run every stage. ``stop_in_stage=(stage, steps)`` stops that stage after ``steps``
-        training steps, as a crash would (for testing resumption)."""
+        training steps, as a crash would (for testing resumption). ``stop_after_stage=K``
+        ends the run cleanly once stage ``K`` is trained, evaluated and saved: a piece of a
+        study; ``resume`` continues with stage ``K + 1``. The returned results document then
+        says ``stopped_after_stage``."""
+        if stop_after_stage is not None and not 0 <= int(stop_after_stage) < len(self.scenario.stages):
+            raise ValueError(f"stop_after_stage must name a stage in 0..{len(self.scenario.stages) - 1}, "
+                             f"got {stop_after_stage!r}")
+        self._stop_after = None if stop_after_stage is None else int(stop_after_stage)
         self.out.mkdir(parents=True, exist_ok=True)
         # Only rank 0 writes; the lock keeps a second launch out of the folder.
         if not dist_utils.is_main():
@@ -257,7 +302,7 @@ class ContinualLearner:
                 return dict(stopped_at=(stage.index, result.steps))
             self._hook("after_training", ctx)
             module.eval()
-            success = None
+            success, outcomes = None, None
             if dist_utils.is_main():
                 # Each stage's policy stays (data-only, with its sidecar): a later run's
                 # base_policy, imanip eval's input, a video's subject.
@@ -265,8 +310,8 @@ class ContinualLearner:
                 save_policy(module, self.out / "policies" / f"stage_{stage.index}.pt", skills=list(stage.learned),
                             stage=stage.index, method=self.method.spec(), scenario=self.scenario.spec,
                             **({"bounds": list(bounds)} if bounds is not None else {}))
-                success = {k: float(v) for k, v in self._evaluate(module, stage).items()}
-            success = dist_utils.broadcast_object(success)
+                success, outcomes = split_evaluation(self._evaluate(module, stage))
+            success, outcomes = dist_utils.broadcast_object((success, outcomes))
             record = dict(
                 new=list(stage.new), learned=list(stage.learned), success=success,
                 trainable_params=trainable, total_params=total, steps=result.steps,
@@ -274,6 +319,8 @@ class ContinualLearner:
                 final_loss=None if result.final_loss != result.final_loss else result.final_loss,  # NaN: no steps
                 seconds=round(time.perf_counter() - t0, 2), memory={},
             )
+            if outcomes:
+                record["outcomes"] = outcomes
             for p in self.plugins:
                 record.update(p.stage_record(ctx))
             results.append(record)
@@ -283,6 +330,9 @@ class ContinualLearner:
                 shutil.rmtree(stage_dir, ignore_errors=True)
             self.log(f"stage {stage.index} done: " + ", ".join(f"{k} {v:.2f}" for k, v in success.items()))
             self._log_stage(stage.index, results)
+            if self._stop_after == stage.index and stage.index + 1 < len(self.scenario.stages):
+                self.log(f"stopping after stage {stage.index} as asked; resume continues with stage {stage.index + 1}")
+                return dict(self._results_doc(results), stopped_after_stage=stage.index)
         if not dist_utils.is_main():
             return self._results_doc(results)
         doc = self._write_results(results)

@@ -37,6 +37,7 @@ from .camera import CameraSpec, depth_to_points
 from .executor import GRIPPER_CLOSED, GRIPPER_OPEN, KeyframeExecutor
 from .geometry import to_numpy as _np
 from .scene import SceneBounds
+from .planning_seed import seed_planning
 from ..doctor import ensure_simulator, runtime_dir
 from ..registry import skills
 
@@ -280,6 +281,9 @@ class ManiSkillEnv(EnvBase):
         if seed is None:
             seed = int(self._seed_rng.integers(0, 2**31 - 1))
         state, info = self._gym.reset(seed=seed, options=options)
+        # The planner's streams are process-wide: without this, a plan depends on the
+        # episodes this process ran before (and so on the number of workers).
+        seed_planning(seed)
         self._t = 0
         self._gripper = GRIPPER_OPEN
         if self.executor is not None:

@@ -284,10 +284,10 @@ def evaluate_skills(
     ``"videos"``.
 
     With ``workers > 1`` the episodes are spread over processes (each loads the policy
-    and builds its own environments); the seeds fix the scenes. RRT-Connect draws from
-    OMPL's process-wide random stream (mplib 0.1.1 cannot seed it), so episodes that need it
-    may plan differently in another process; ``executor_kwargs=dict(planner="screw")``
-    makes every move deterministic.
+    and builds its own environments); the seeds fix the scenes, and every reset re-seeds
+    the planner's process-wide streams from the episode's seed
+    (:mod:`imanip.envs.planning_seed`), so the outcomes do not depend on the number of
+    workers.
 
     ``candidates > 1`` turns on fallback decoding (:func:`run_episode`); each skill's
     ``fallbacks`` counts the keyframes it replaced. 1 scores the greedy policy alone.
@@ -342,6 +342,7 @@ def evaluate_skills(
             # episode i asks for variation i % count (see _episode_row): a policy that reads
             # its instruction succeeds about as often in each
             per_episode_variation=[r[0] % count for r in rows],
+            per_episode_seed=[int(seed_base) + r[0] for r in rows],
             by_variation=[dict(successes=sum(r[1] for r in rows if r[0] % count == v),
                                episodes=sum(1 for r in rows if r[0] % count == v)) for v in range(count)],
             seed_base=int(seed_base),
