@@ -372,7 +372,11 @@ def main(argv=None) -> int:
             raw["closed_loop"], raw["closed_loop_detail"] = closed_loop(args.raw_episodes)
         trainer.finish()  # the module takes the average (and the checkpoint says so)
     if args.save:
+        from imanip.files import sha256
+
         save_policy(module, args.save, skills=skills, bounds=bounds)
+        # The results file names the policy it measured, so a shared base can be checked.
+        summary.update(policy=str(args.save), policy_sha256=sha256(args.save))
     if args.episodes:
         summary["closed_loop"], summary["closed_loop_detail"] = closed_loop(args.episodes)
     summary.update(

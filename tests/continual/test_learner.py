@@ -300,3 +300,16 @@ def test_per_episode_outcomes_are_kept_in_each_stage(datasets, tmp_path):
     assert last["outcomes"] == {"s0": dict(seed=[7, 8], variation=[0, 1], success=[True, False], keyframes=[3, 25],
                                            reason=[None, "looping"])}
     assert json.loads((tmp_path / "results.json").read_text())["stages"][1]["outcomes"]["s0"]["seed"] == [7, 8]
+
+
+def test_a_base_policy_is_known_by_its_bytes_not_its_path(tmp_path):
+    from imanip.continual.settings import run_settings
+
+    a, b = tmp_path / "a.pt", tmp_path / "moved.pt"
+    a.write_bytes(b"same bytes")
+    b.write_bytes(b"same bytes")
+    one = run_settings(["s0"], LearnerConfig(base_policy=str(a)))
+    assert one["base_policy"].startswith("sha256:")
+    assert one == run_settings(["s0"], LearnerConfig(base_policy=str(b)))
+    b.write_bytes(b"other bytes")
+    assert one != run_settings(["s0"], LearnerConfig(base_policy=str(b)))

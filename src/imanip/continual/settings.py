@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, is_dataclass
+from pathlib import Path
 from typing import Mapping, Optional
 
 #: keys that change how a run reports or checkpoints itself, not what it computes
@@ -32,7 +33,19 @@ def run_settings(skills, config, extra: Optional[Mapping] = None) -> dict:
     if extra:
         doc["experiment"] = dict(extra)
     flat = _flat(doc, "", {})
+    for key in [k for k in flat if k.rsplit(".", 1)[-1] == "base_policy"]:
+        flat[key] = _file_identity(flat[key])
     return {k: v for k, v in flat.items() if k not in IGNORED}
+
+
+def _file_identity(value):
+    # A piece of a study may resume on another machine, from another checkout folder: the
+    # base policy is the same if its bytes are.
+    if isinstance(value, str) and value and Path(value).is_file():
+        from ..files import sha256
+
+        return f"sha256:{sha256(value)}"
+    return value
 
 
 def settings_diff(started: Mapping, now: Mapping) -> list[str]:
