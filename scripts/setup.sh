@@ -3,14 +3,21 @@
 #   1. Mesa's lavapipe software Vulkan from bookworm-backports (SAPIEN needs a Vulkan
 #      device even without a GPU, and Debian 12's own Mesa 22.3 is rejected);
 #   2. a virtualenv in .venv (override with IMANIP_VENV);
-#   3. torch first (a CPU build unless IMANIP_TORCH says otherwise), then the project.
+#   3. torch first (a CPU build unless IMANIP_TORCH says otherwise), then the project;
+#   4. a check that prints what was installed (torch build, render device).
 # Re-running it does only what is missing.
+#
+# torch: PyPI's Linux x86_64 wheels are CUDA builds (several GB). Where no GPU is wanted the
+# CPU wheels come from PyTorch's CPU index (IMANIP_TORCH_INDEX, default below); if that index
+# cannot be reached, pip's own configuration decides (a local mirror may serve CPU builds).
+# IMANIP_TORCH_INDEX=none always uses pip's configuration.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${IMANIP_VENV:-$ROOT/.venv}"
 PY="${PYTHON:-python3}"
 TORCH_SPEC="${IMANIP_TORCH:-torch==2.13.0}"
+TORCH_INDEX="${IMANIP_TORCH_INDEX:-https://download.pytorch.org/whl/cpu}"
 EXTRAS="${IMANIP_EXTRAS:-dev}"
 
 log() { printf '[setup] %s\n' "$*"; }
@@ -70,7 +77,33 @@ install_vulkan() {
         mesa-vulkan-drivers libvulkan1
 }
 
+ensure_venv_module() {
+    # Debian and Ubuntu ship Python without ensurepip unless python3-venv is installed.
+    if "$PY" -c "import ensurepip, venv" >/dev/null 2>&1; then return; fi
+    if ! command -v apt-get >/dev/null 2>&1 || { [ "$(id -u)" -ne 0 ] && [ -z "$SUDO" ]; }; then
+        log "$PY cannot create virtualenvs (no ensurepip): install python3-venv"; exit 1
+    fi
+    local minor
+    minor="$("$PY" -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')"
+    log "installing python3-venv (python$minor-venv)"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq python3-venv "python$minor-venv" \
+        || DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq python3-venv
+}
+
+torch_index_args() {
+    # The CPU index, if it answers within a few seconds; else pip's configuration.
+    [ "$TORCH_INDEX" != "none" ] || return 0
+    if command -v curl >/dev/null 2>&1 \
+        && curl -fsS --max-time 8 -o /dev/null "$TORCH_INDEX/torch/" 2>/dev/null; then
+        echo "--index-url $TORCH_INDEX --extra-index-url https://pypi.org/simple"
+    else
+        log "$TORCH_INDEX cannot be reached: torch comes from pip's configured index" >&2
+    fi
+}
+
 install_python() {
+    ensure_venv_module
     if [ ! -x "$VENV/bin/python" ]; then
         log "creating virtualenv $VENV"
         "$PY" -m venv "$VENV"
@@ -78,8 +111,11 @@ install_python() {
     local pip="$VENV/bin/pip"
     "$pip" install -q --upgrade pip >/dev/null
     if ! "$VENV/bin/python" -c "import torch" >/dev/null 2>&1; then
-        log "installing $TORCH_SPEC"
-        "$pip" install -q "$TORCH_SPEC"
+        local index
+        index="$(torch_index_args)"
+        log "installing $TORCH_SPEC ${index:+($index)}"
+        # shellcheck disable=SC2086
+        "$pip" install -q "$TORCH_SPEC" $index
     fi
     log "installing imanip[$EXTRAS]"
     "$pip" install -q -e "$ROOT[$EXTRAS]"
@@ -88,4 +124,7 @@ install_python() {
 install_vulkan
 install_python
 mkdir -p "${XDG_RUNTIME_DIR:-/tmp/imanip-runtime}" && chmod 700 "${XDG_RUNTIME_DIR:-/tmp/imanip-runtime}"
+"$VENV/bin/python" -c "import torch; print('[setup] torch', torch.__version__, '(CUDA ' + torch.version.cuda + ')' if torch.version.cuda else '(CPU build)')"
+# The simulator's render device and every package version (imanip doctor exits 1 on a failed check).
+"$VENV/bin/imanip" doctor || log "imanip doctor reports a problem (above): see README 'Rendering'"
 log "done: activate with 'source $VENV/bin/activate'"
