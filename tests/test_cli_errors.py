@@ -74,7 +74,10 @@ def test_out_of_range_values(capsys, policy_file, tmp_path):
     fails(capsys, ["eval", str(policy_file), "--episodes", "0"], "--episodes", ">= 1", code=2)
     fails(capsys, ["eval", str(policy_file), "--seed-base", "-1"], "--seed-base", ">= 0", code=2)
     fails(capsys, ["train", "--data", "x", "--out", str(tmp_path), "--lr", "nan"], "--lr", code=2)
+    fails(capsys, ["record", "--skills", "turn_tap", "--demos", "-3", "--out", str(tmp_path)], "--demos", code=2)
     fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "-3", "--out", str(tmp_path)], "--episodes", code=2)
+    fails(capsys, ["train", "--data", "x", "--out", str(tmp_path), "--grad-clip", "-1"], "--grad-clip", ">= 0", code=2)
+    fails(capsys, ["run", "recipes/quickstart.py", "--stop-after-stage", "-1"], "--stop-after-stage", code=2)
 
 
 def test_malformed_results_and_datasets(capsys, tmp_path):
@@ -96,17 +99,20 @@ def test_nothing_is_overwritten_without_asking(capsys, tmp_path):
     out = tmp_path / "mine"
     out.mkdir()
     (out / "notes.md").write_text("keep")
-    fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "1", "--out", str(out)], "notes.md")
+    fails(capsys, ["record", "--skills", "turn_tap", "--demos", "1", "--out", str(out)], "notes.md")
     ds = synthetic_dataset(n=4).save(tmp_path / "ds")
-    fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "1", "--out", str(ds)], "--overwrite")
+    line = fails(capsys, ["record", "--skills", "turn_tap", "--demos", "1", "--out", str(ds)], "--overwrite")
+    assert "--resume" not in line, "record cannot continue a dataset"
     fails(capsys, ["train", "--data", str(ds), "--out", str(out), "--steps", "1"], "notes.md")
     assert (out / "notes.md").read_text() == "keep"
     traj = tmp_path / "demos.h5"
     traj.write_bytes(b"theirs")
-    fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "1", "--out", str(tmp_path / "new"),
+    fails(capsys, ["record", "--skills", "turn_tap", "--demos", "1", "--out", str(tmp_path / "new"),
                    "--trajectory", str(traj)], "demos.h5", "--overwrite")
-    fails(capsys, ["record", "--skill", "turn_tap", "--episodes", "1", "--out", str(tmp_path / "new"),
+    fails(capsys, ["record", "--skills", "turn_tap", "--demos", "1", "--out", str(tmp_path / "new"),
                    "--trajectory", str(tmp_path / "demos.hdf")], "ends in .h5")
+    fails(capsys, ["record", "--skills", "turn_tap,open_drawer", "--demos", "1", "--out", str(tmp_path / "new")],
+          "turn_tap,open_drawer", "one skill")
     assert traj.read_bytes() == b"theirs" and not (tmp_path / "new").exists()
 
 
@@ -170,3 +176,58 @@ def test_guidance_wraps_the_policy_and_its_settings_are_checked(capsys, monkeypa
 
 def test_plausibility_needs_guidance(capsys, policy_file):
     fails(capsys, ["eval", str(policy_file), "--plausibility", "0.5"], "--plausibility", "--guidance")
+
+
+def test_a_policy_damaged_inside_is_refused_at_load_without_its_sidecar(capsys, tmp_path, policy_file):
+    raw = bytearray(policy_file.read_bytes())
+    raw[len(raw) // 2: len(raw) // 2 + 24] = bytes(24)  # inside the weights: torch alone loads it
+    bad = tmp_path / "policy.pt"  # no policy.json beside it
+    bad.write_bytes(bytes(raw))
+    fails(capsys, ["eval", str(bad)], str(bad), "CRC-32")
+
+
+def test_a_nan_anywhere_in_a_policy_file_is_named(capsys, tmp_path, policy_file):
+    ckpt = torch.load(policy_file, weights_only=True)
+    ckpt["bounds"] = torch.tensor([0.0, 0.0, 0.0, float("nan"), 1.0, 1.0])
+    torch.save(ckpt, tmp_path / "bounds.pt")
+    fails(capsys, ["eval", str(tmp_path / "bounds.pt")], "bounds.pt", "/bounds", "NaN")
+
+
+def test_a_sidecar_given_for_its_policy_is_named(capsys, tmp_path, policy_file):
+    side = policy_file.with_suffix(".json")
+    line = fails(capsys, ["eval", str(side)], str(side), "JSON", f"pass {policy_file}")
+    assert "pickled" not in line
+    (tmp_path / "results.json").write_text("{}")
+    fails(capsys, ["eval", str(tmp_path / "results.json")], "results.json", "a JSON file, not a policy checkpoint")
+
+
+def test_bad_ensembles_and_eval_settings_are_named(capsys, tmp_path, policy_file):
+    fails(capsys, ["eval", str(policy_file), str(policy_file.parent / "." / policy_file.name)],
+          "same policy file", policy_file.name)
+    fails(capsys, ["eval", str(policy_file), "--videos", "2"], "--videos", "--video DIR")
+    fails(capsys, ["eval", str(policy_file), "--skills", " , "], "--skills", "names no skill")
+
+
+def test_an_out_of_range_set_value_fails_before_any_work(capsys, monkeypatch):
+    import imanip.distributed
+
+    def started(*args, **kwargs):
+        raise AssertionError("the run started before its settings were checked")
+
+    monkeypatch.setattr(imanip.distributed, "init_from_env", started)
+    assert fails(capsys, ["run", "recipes/quickstart.py", "--set", "lr=-1"]) == "imanip run: lr must be > 0, got -1"
+    for setting, needle in (("demos=-1", "demos must be >= 1, got -1"), ("steps=-1", "steps must be >= 0, got -1"),
+                            ("mirror=nan", "mirror must lie in [0, 1]"), ("lr=inf", "lr must be > 0, got inf"),
+                            ("keyframe_share=1.5", "keyframe_share must lie in (0, 1)"),
+                            ("memory_fraction=2", "memory_fraction must lie in [0, 1]"),
+                            ("distill_weight=nan", "distill_weight must be >= 0")):
+        fails(capsys, ["run", "recipes/quickstart.py", "--set", setting], needle)
+
+
+def test_a_finished_run_is_refused_with_both_ways_on(capsys, tmp_path):
+    ds = synthetic_dataset(n=4).save(tmp_path / "ds")
+    out = tmp_path / "train"
+    out.mkdir()
+    (out / "policy.pt").write_bytes(b"an earlier run's")
+    fails(capsys, ["train", "--data", str(ds), "--out", str(out), "--steps", "1"],
+          "policy.pt", "--resume to continue it", "--overwrite to replace it")

@@ -96,8 +96,11 @@ def test_claim_output_never_touches_what_it_did_not_write(tmp_path):
     assert (out / "notes.txt").read_text() == "mine"
     (out / "notes.txt").unlink()
     (out / "policy.pt").write_text("old")
-    with pytest.raises(FileExistsError, match="--overwrite"):
+    with pytest.raises(FileExistsError, match="pass --resume to continue it, --overwrite to replace it"):
         claim_output(out, ["policy.pt"])
+    with pytest.raises(FileExistsError, match="pass --overwrite to replace it, or") as info:
+        claim_output(out, ["policy.pt"], resume_flag=None)  # a command that cannot continue
+    assert "--resume" not in str(info.value)
     claim_output(out, ["policy.pt"], resumable=True)
     assert (out / "policy.pt").exists()
     claim_output(out, ["policy.pt"], overwrite=True)
@@ -122,3 +125,23 @@ def test_any_random_bytes_give_the_one_error(tmp_path):
         path.write_bytes(bytes(rng.getrandbits(8) for _ in range(rng.choice([1, 7, 64, 512, 4096]))))
         with pytest.raises(DataFileError):
             load_tensors(path)
+
+
+def test_bytes_changed_inside_are_caught_without_a_sidecar(tmp_path):
+    path = atomic_torch_save({"w": torch.arange(4096.0)}, tmp_path / "weights.pt")
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2: len(raw) // 2 + 24] = bytes(24)  # inside the tensor data: torch alone would load it
+    path.write_bytes(bytes(raw))
+    assert not sidecar(path).exists() and torch.load(path, weights_only=True)["w"].shape == (4096,)
+    with pytest.raises(DataFileError, match=r"weights.pt: corrupted checkpoint: entry .* fails its CRC-32"):
+        load_tensors(path)
+
+
+def test_a_json_file_where_a_torch_file_belongs_is_named(tmp_path):
+    path = save_described({"w": torch.ones(3)}, tmp_path / "policy.pt", {"kind": "test"})
+    with pytest.raises(DataFileError, match=f"a JSON file, the description of {path}, not a checkpoint; "
+                                            f"pass {path}"):
+        load_tensors(sidecar(path))
+    (tmp_path / "other.json").write_text('{"a": 1}')
+    with pytest.raises(DataFileError, match="other.json: a JSON file, not a checkpoint"):
+        load_tensors(tmp_path / "other.json")

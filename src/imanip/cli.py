@@ -6,8 +6,10 @@ errors answer at once instead of after torch, TorchRL and the simulator have loa
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
+import textwrap
 from pathlib import Path
 
 from .data.choices import KEYFRAME_SOURCES, VARIATION_ORDERS
@@ -46,6 +48,64 @@ def _positive_float(text: str) -> float:
     if not value > 0 or value != value or value == float("inf"):
         raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
     return value
+
+
+def _nonnegative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 <= value < float("inf"):  # NaN fails both comparisons
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("imanip")
+    except PackageNotFoundError:  # a source tree on sys.path, not installed
+        from . import __version__
+
+        return __version__
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Examples in epilogs keep their lines; every option's help ends with its default.
+
+    A help text that already speaks of its default (``(default: all)``, what None means)
+    is left as written, and so are flags and required options, which have no default to
+    show."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("default" in text or action.required or action.nargs == 0 or action.default is argparse.SUPPRESS
+                or not action.option_strings):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def _deprecated(new: str):
+    """An argparse action for an old option name: it stores as ``new`` does and says so on stderr."""
+
+    class Deprecated(argparse.Action):
+        def __call__(self, parser, namespace, values, option_string=None):
+            print(f"{parser.prog}: {option_string} is deprecated, use {new} (same meaning)", file=sys.stderr)
+            setattr(namespace, self.dest, values)
+
+    return Deprecated
+
+
+def _one_skill(command: str, names: str | None) -> str | None:
+    """``--skills`` of a command that writes one skill's dataset: one name, or an error naming them."""
+    if names is None:
+        return None
+    listed = [n.strip() for n in names.split(",") if n.strip()]
+    if len(listed) != 1:
+        raise ValueError(f"--skills {names!r}: {command} writes one skill's dataset; give one name "
+                         "and run it once per skill")
+    return listed[0]
 
 
 def _cmd_doctor(args) -> int:
@@ -96,11 +156,12 @@ def _cmd_record(args) -> int:
     from .data.recovery import recovery_config
     from .doctor import SimulatorUnavailable
 
+    skill = _one_skill("imanip record", args.skills)
     # Refuse what we must not write before spending minutes recording into it.
     if args.trajectory:
         _check_trajectory_target(args.trajectory, args.overwrite)
     KeyframeDataset.check_target(args.out, overwrite=args.overwrite)
-    bar = tqdm(total=args.episodes, desc=f"record {args.skill}", unit="demo", file=sys.stderr)
+    bar = tqdm(total=args.demos, desc=f"record {skill}", unit="demo", file=sys.stderr)
 
     def progress(ok, attempted):
         bar.n = ok
@@ -109,7 +170,7 @@ def _cmd_record(args) -> int:
 
     try:
         samples, meta, stats = record_skill(
-            args.skill, args.episodes, seed=args.seed, augment_every=args.augment_every, progress=progress,
+            skill, args.demos, seed=args.seed, augment_every=args.augment_every, progress=progress,
             keyframes=args.keyframes, workers=args.workers, trajectories=bool(args.trajectory),
             variations_per_scene=args.variations_per_scene, recovery=recovery_config(args.recovery),
             variation_order=args.variation_order,
@@ -147,6 +208,7 @@ def _cmd_import(args) -> int:
     from .data.dataset import KeyframeDataset
     from .data.trajectory_import import trajectories_to_dataset
 
+    skill = _one_skill("imanip import-trajectory", args.skills)
     KeyframeDataset.check_target(args.out, overwrite=args.overwrite)
     bar = tqdm(desc=f"import {Path(args.trajectory).name}", unit="demo", file=sys.stderr)
 
@@ -157,7 +219,7 @@ def _cmd_import(args) -> int:
 
     try:
         samples, meta = trajectories_to_dataset(args.trajectory, augment_every=args.augment_every,
-                                                skill=args.skill, progress=progress)
+                                                skill=skill, progress=progress)
     finally:
         bar.close()
     KeyframeDataset(samples, meta).save(args.out, overwrite=args.overwrite)
@@ -214,6 +276,15 @@ def _cmd_eval(args) -> int:
     from .evaluation import EVAL_SEED_BASE, evaluate_skills
     from .training.checkpoint import load_policy
 
+    same = _repeated_file(args.checkpoint)
+    if same:
+        # An ensemble of a policy with itself is that policy, evaluated at twice the cost.
+        print(f"imanip eval: {same[0]} and {same[1]} are the same policy file; an ensemble needs different "
+              "policies", file=sys.stderr)
+        return 1
+    if args.videos is not None and args.video is None:
+        print("imanip eval: --videos is a setting of --video DIR, which is not given", file=sys.stderr)
+        return 1
     try:
         loaded = [load_policy(path) for path in args.checkpoint]
         if len(loaded) == 1:
@@ -227,8 +298,8 @@ def _cmd_eval(args) -> int:
     if args.plausibility is not None and args.guidance is None:
         print("imanip eval: --plausibility is a setting of --guidance, which is off", file=sys.stderr)
         return 1
-    if args.skills:
-        skills = [s.strip() for s in args.skills.split(",")]
+    if args.skills is not None:
+        skills = [s.strip() for s in args.skills.split(",") if s.strip()]
     else:
         named = [list(ckpt.get("skills", [])) for _, ckpt in loaded]
         if any(set(n) != set(named[0]) for n in named[1:]):
@@ -237,6 +308,9 @@ def _cmd_eval(args) -> int:
                   file=sys.stderr)
             return 1
         skills = named[0]
+    if not skills and args.skills is not None:
+        print(f"imanip eval: --skills {args.skills!r} names no skill", file=sys.stderr)
+        return 1
     if not skills:
         print(f"imanip eval: no --skills given and the checkpoint{'s name' if len(loaded) > 1 else ' names'} none",
               file=sys.stderr)
@@ -283,6 +357,17 @@ def _cmd_eval(args) -> int:
     return 0
 
 
+def _repeated_file(paths):
+    """The first two of ``paths`` that are one file (as given), or None."""
+    seen: dict = {}
+    for path in paths:
+        real = str(Path(path).resolve())
+        if real in seen:
+            return seen[real], path
+        seen[real] = path
+    return None
+
+
 def _by_variation(counts, most: int = 4) -> str:
     """``"  by variation 7/13 4/12"`` for a skill with a few variations (a long list of
     1/1 and 0/1 reads as noise), else ""."""
@@ -292,7 +377,7 @@ def _by_variation(counts, most: int = 4) -> str:
 
 
 def _cmd_run(args) -> int:
-    from .distributed import init_from_env
+    from .distributed import init_from_env, is_main
     from .doctor import SimulatorUnavailable
     from .recipes import load_recipe, resolve_config
 
@@ -307,12 +392,17 @@ def _cmd_run(args) -> int:
     out = args.out or f"runs/{Path(args.recipe).stem}_{cfg.get('budget', 'cpu')}"
     # Under torchrun (WORLD_SIZE > 1) every rank joins the process group here.
     init_from_env()
+    # With --json stdout carries the one JSON document; the tables a run prints go to stderr.
+    tables = contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext()
     try:
-        recipe.main(cfg, out, args.resume)
+        with tables:
+            docs = recipe.main(cfg, out, args.resume)
     except SimulatorUnavailable as exc:
         return _fail("run", exc)
     except (KeyError, ValueError, FileNotFoundError) as exc:
         return _fail("run", exc)
+    if args.json and is_main():
+        print(json.dumps(docs, default=str))  # a recipe may return paths
     return 0
 
 
@@ -367,34 +457,81 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _command(sub, name: str, summary: str, description: str, example: str) -> argparse.ArgumentParser:
+    """A subcommand under the one convention: a summary for ``imanip --help``, a description
+    and an example for its own ``--help``, every option's default shown."""
+    text = textwrap.fill(f"{summary[0].upper()}{summary[1:]}. {description}", 79)
+    return sub.add_parser(name, help=summary, description=text, epilog=f"example:\n  {example}",
+                          formatter_class=_HelpFormatter)
+
+
+def _resume_or_overwrite(p, resume_help: str, overwrite_help: str) -> None:
+    # Continuing an earlier run and deleting it are opposites: asking for both is a mistake.
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--resume", action="store_true", help=resume_help)
+    group.add_argument("--overwrite", action="store_true", help=overwrite_help)
+
+
+def _skills_option(p, required: bool, help: str, default_help: str = "") -> None:
+    """``--skills`` as every command spells it, with ``--skill`` kept as a deprecated alias."""
+    group = p.add_mutually_exclusive_group(required=required)
+    # A required option has no default to show (SUPPRESS), an optional one says what None means.
+    group.add_argument("--skills", default=argparse.SUPPRESS if required else None, metavar="NAME",
+                       help=help + default_help)
+    # Hidden from --help, which teaches one spelling; using it prints the note.
+    group.add_argument("--skill", dest="skills", action=_deprecated("--skills"), metavar="NAME",
+                       default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+
+def _json_option(p, what: str = "print the result as one JSON object") -> None:
+    p.add_argument("--json", action="store_true", help=what)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="imanip", description="Skill-incremental learning for robotic manipulation")
+    parser = argparse.ArgumentParser(
+        prog="imanip", description="Skill-incremental learning for robotic manipulation on ManiSkill3.",
+        epilog="example:\n  imanip doctor\n  imanip run recipes/quickstart.py --set budget=smoke\n\n"
+               "`imanip COMMAND --help` describes each command.",
+        formatter_class=_HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}",
+                        help="print the package version and exit")
     parser.add_argument("--verbose", action="store_true", help="show the libraries' INFO logging")
     parser.add_argument("--suite-package", default=None, metavar="PKG",
                         help="the skill suite package (default: imanip_envs, loaded when first needed)")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("doctor", help="check versions, the Vulkan render device and CUDA")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p = _command(sub, "doctor", "check versions, the Vulkan render device and CUDA",
+                 "Exits 1 when a check fails.", "imanip doctor --json")
+    _json_option(p)
     p.set_defaults(func=_cmd_doctor)
 
-    p = sub.add_parser("smoke", help="a rendered scripted rollout on PickCube-v1")
-    p.add_argument("--task", default="PickCube-v1")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None, help="folder for the rendered frames (PNG)")
+    p = _command(sub, "smoke", "a rendered scripted rollout on PickCube-v1",
+                 "Prints one JSON object; exits 1 when the cube is not picked.", "imanip smoke --out runs/smoke")
+    p.add_argument("--task", default="PickCube-v1", help="the ManiSkill task (only PickCube-v1 has a script)")
+    p.add_argument("--seed", type=_count(0), default=0, help="the episode's seed")
+    p.add_argument("--out", default=None, help="folder for the rendered frames, one PNG strip (default: none written)")
+    _json_option(p, "print one JSON object (the output is one either way)")
     p.set_defaults(func=_cmd_smoke)
 
-    p = sub.add_parser("skills", help="list the skill suite")
-    p.add_argument("--json", action="store_true", help="print a JSON list")
+    p = _command(sub, "skills", "list the skill suite",
+                 "One row per skill: variations, horizon, mean keyframes, an instruction.",
+                 "imanip skills --measure 3")
+    _json_option(p, "print a JSON list")
     p.add_argument(
         "--measure", type=_count(0), default=0, metavar="SEEDS",
         help="run SEEDS expert episodes per skill to measure its mean keyframes, the kf column (default 0: skip)",
     )
     p.set_defaults(func=_cmd_skills)
 
-    p = sub.add_parser("record", help="record expert demonstrations of a skill as keyframe samples")
-    p.add_argument("--skill", required=True, help="skill name (see `imanip skills`)")
-    p.add_argument("--episodes", type=_count(1), required=True, help="successful demos to keep")
+    p = _command(sub, "record", "record expert demonstrations of a skill as keyframe samples",
+                 "The scripted expert attempts seeds from --seed on until --demos succeed; prints one JSON object.",
+                 "imanip record --skills open_drawer --demos 20 --out runs/data/open_drawer --workers 2")
+    _skills_option(p, True, "the skill to record, one name (see `imanip skills`)")
+    demos = p.add_mutually_exclusive_group(required=True)
+    demos.add_argument("--demos", type=_count(1), default=argparse.SUPPRESS, metavar="N",
+                       help="successful demos to keep")
+    demos.add_argument("--episodes", dest="demos", type=_count(1), action=_deprecated("--demos"), metavar="N",
+                       default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     p.add_argument("--out", required=True, help="dataset folder to write (empty or new)")
     p.add_argument("--overwrite", action="store_true", help="replace the dataset already in --out")
     p.add_argument("--seed", type=_count(0), default=0, help="first seed; later attempts use the next seeds")
@@ -410,50 +547,65 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variation-order", choices=VARIATION_ORDERS, default="drawn",
                    help="each scene's variation: the one its seed draws, or seed %% count (every variation named)")
     p.add_argument("--trajectory", default=None, metavar="FILE.h5",
-                   help="also write the demos in ManiSkill's trajectory format (FILE.h5 + FILE.json)")
+                   help="also write the demos in ManiSkill's trajectory format (FILE.h5 + FILE.json; default: none written)")
+    _json_option(p, "print one JSON object (the output is one either way)")
     p.set_defaults(func=_cmd_record)
 
-    p = sub.add_parser("import-trajectory",
-                       help="a keyframe dataset from a ManiSkill trajectory file (.h5 + .json with env states)")
+    p = _command(sub, "import-trajectory",
+                 "a keyframe dataset from a ManiSkill trajectory file (.h5 + .json with env states)",
+                 "Replays each episode's env states to label its keyframes; prints one JSON object.",
+                 "imanip import-trajectory demos/turn_tap.h5 --out runs/data/turn_tap")
     p.add_argument("trajectory", help="FILE.h5 (FILE.json beside it)")
     p.add_argument("--out", required=True, help="dataset folder to write (empty or new)")
     p.add_argument("--overwrite", action="store_true", help="replace the dataset already in --out")
-    p.add_argument("--skill", default=None, help="the suite skill (default: found from the file's env_id)")
+    _skills_option(p, False, "the suite skill the file shows, one name", " (default: found from the file's env_id)")
     p.add_argument("--augment-every", type=_count(0), default=10, help="demo-augmentation stride in frames (0: off)")
+    _json_option(p, "print one JSON object (the output is one either way)")
     p.set_defaults(func=_cmd_import)
 
-    p = sub.add_parser("replay", help="execute datasets' keyframe labels open loop on their own seeds (a data check)")
+    p = _command(sub, "replay", "execute datasets' keyframe labels open loop on their own seeds (a data check)",
+                 "Exits 3 when an episode's labels do not solve it again.",
+                 "imanip replay runs/data/open_drawer runs/data/turn_tap --episodes 5")
     p.add_argument("data", nargs="+", help="dataset folders written by `imanip record`")
-    p.add_argument("--episodes", type=_count(1), default=None, help="replay only the first N episodes")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--episodes", type=_count(1), default=None, metavar="N",
+                   help="replay only each dataset's first N episodes (default: every one)")
+    _json_option(p, "print a JSON list, one object per dataset")
     p.set_defaults(func=_cmd_replay)
 
-    p = sub.add_parser("train", help="train the voxel policy on recorded datasets (multi-task, one stage)")
+    p = _command(sub, "train", "train the voxel policy on recorded datasets (multi-task, one stage)",
+                 "Writes OUT/policy.pt (with its sidecar policy.json), OUT/trainer.pt and OUT/logs; prints one "
+                 "JSON object.",
+                 "imanip train --data runs/data/open_drawer runs/data/turn_tap --out runs/base --steps 3000")
     p.add_argument("--data", nargs="+", required=True, help="dataset folders written by `imanip record`")
     p.add_argument("--out", required=True, help="run folder (policy.pt, trainer.pt, logs)")
-    p.add_argument("--config", choices=["cpu", "paper"], default="cpu")
-    p.add_argument("--steps", type=_count(0), default=3000)
-    p.add_argument("--batch-size", type=_count(1), default=4)
-    p.add_argument("--lr", type=_positive_float, default=1e-3)
-    p.add_argument("--seed", type=_count(0), default=0)
-    p.add_argument("--no-augment", action="store_true")
+    p.add_argument("--config", choices=["cpu", "paper"], default="cpu", help="the policy's size")
+    p.add_argument("--steps", type=_count(0), default=3000, help="optimiser steps")
+    p.add_argument("--batch-size", type=_count(1), default=4, help="samples per step")
+    p.add_argument("--lr", type=_positive_float, default=1e-3, help="peak learning rate")
+    p.add_argument("--seed", type=_count(0), default=0, help="seed of the weights and the batches")
+    p.add_argument("--no-augment", action="store_true", help="train without SE(3) augmentation")
     p.add_argument("--balance", choices=["keyframe", "uniform"], default="keyframe",
                    help="batches: every skill and keyframe index equally often, or every stored sample")
-    p.add_argument("--warmup-steps", type=_count(0), default=100)
-    p.add_argument("--grad-clip", type=float, default=1.0, help="clip the gradient norm to this (0: off)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/trainer.pt")
-    p.add_argument("--overwrite", action="store_true", help="replace an earlier `imanip train` in --out")
+    p.add_argument("--warmup-steps", type=_count(0), default=100, help="steps of the learning rate's linear warm-up")
+    p.add_argument("--grad-clip", type=_nonnegative_float, default=1.0, help="clip the gradient norm to this (0: off)")
+    _resume_or_overwrite(p, "continue from OUT/trainer.pt", "replace an earlier `imanip train` in --out")
+    _json_option(p, "print one JSON object (the output is one either way)")
     p.set_defaults(func=_cmd_train)
 
-    p = sub.add_parser("eval", help="roll a policy checkpoint out in the simulator")
+    p = _command(sub, "eval", "roll a policy checkpoint out in the simulator",
+                 "Prints a table of success per skill (--json: one JSON object).",
+                 "imanip eval runs/base/policy.pt --skills open_drawer,turn_tap --episodes 25 --video runs/videos")
     p.add_argument("checkpoint", nargs="+",
                    help="a policy file; several act as one ensemble (the mixture of their action distributions)")
-    p.add_argument("--skills", default=None, help="comma-separated skill names (default: the checkpoint's)")
-    p.add_argument("--episodes", type=_count(1), default=25)
-    p.add_argument("--max-keyframes", type=_count(1), default=25)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--skills", default=None, metavar="NAMES",
+                   help="comma-separated skill names (default: the checkpoint's)")
+    p.add_argument("--episodes", type=_count(1), default=25, help="episodes per skill")
+    p.add_argument("--max-keyframes", type=_count(1), default=25,
+                   help="keyframe actions an episode may take before it ends as a failure")
+    _json_option(p)
     p.add_argument("--video", default=None, metavar="DIR",
-                   help="film episodes at the control rate, captioned, as DIR/<skill>_ep<i>_<ok|fail>.mp4")
+                   help="film episodes at the control rate, captioned, as DIR/<skill>_ep<i>_<ok|fail>.mp4 "
+                        "(default: no videos)")
     p.add_argument("--videos", type=_count(1), default=None, metavar="N",
                    help="with --video: film only the first N episodes of each skill (default: all)")
     p.add_argument("--workers", type=_count(1), default=None, help="processes for the episodes (default: by core count)")
@@ -473,22 +625,29 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default 0.1)")
     p.set_defaults(func=_cmd_eval)
 
-    p = sub.add_parser("run", help="run a recipe (an experiment composed in Python)")
+    p = _command(sub, "run", "run a recipe (an experiment composed in Python)",
+                 "Every --set value is checked before any demo is recorded; prints each run's table "
+                 "(--json: the runs' results as one JSON list).",
+                 "imanip run recipes/quickstart.py --set budget=smoke --set methods=imanip_heads,finetune")
     p.add_argument("recipe", help="a recipe file, e.g. recipes/quickstart.py")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a recipe setting (repeatable)")
-    p.add_argument("--out", default=None, help="experiment folder (default runs/<recipe>_<budget>)")
-    p.add_argument("--resume", action="store_true", help="continue the runs found in --out")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace this experiment's earlier runs in --out (nothing else there is touched)")
-    p.add_argument("--stop-after-stage", type=int, default=None, metavar="K",
-                   help="end every run once stage K is trained, evaluated and saved; --resume continues it")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a recipe setting (repeatable; default: the recipe's budget=cpu settings)")
+    p.add_argument("--out", default=None, help="experiment folder (default: runs/<recipe>_<budget>)")
+    _resume_or_overwrite(p, "continue the runs found in --out",
+                         "replace this experiment's earlier runs in --out (nothing else there is touched)")
+    p.add_argument("--stop-after-stage", type=_count(0), default=None, metavar="K",
+                   help="end every run once stage K is trained, evaluated and saved; --resume continues it "
+                        "(default: run every stage)")
     p.add_argument("--eval-cache", default=None, metavar="DIR",
-                   help="keep closed-loop results in DIR (default OUT/eval_cache; 'none': off)")
+                   help="keep closed-loop results in DIR (default: OUT/eval_cache; 'none': off)")
+    _json_option(p, "print the runs' results as one JSON list (the tables go to stderr)")
     p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("report", help="report one run, or compare several")
+    p = _command(sub, "report", "report one run, or compare several",
+                 "One run: its markdown report; several: a comparison table.",
+                 "imanip report runs/quickstart_cpu/imanip_heads_seed0 runs/quickstart_cpu/finetune_seed0 --paired")
     p.add_argument("runs", nargs="+", help="run folders (or results.json files)")
-    p.add_argument("--json", action="store_true")
+    _json_option(p, "print the report or the comparison as one JSON object")
     p.add_argument("--write", action="store_true",
                    help="also (re)write the run's report.md and plots/ (default: only print)")
     p.add_argument("--paired", action="store_true",

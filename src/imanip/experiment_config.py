@@ -13,6 +13,8 @@ the same policy reads them instead of simulating again.
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 import re
 import typing
 from dataclasses import dataclass, field
@@ -29,8 +31,18 @@ from .models.factory import SIZES
 LOGGERS = ("csv", "tensorboard", "wandb", "none", "")
 #: the evaluation cache's folder inside the experiment's OUT when ``eval_cache`` is ""
 EVAL_CACHE = "eval_cache"
-#: the values older configs used for "the method's own value"
+#: the values older configs used for "the method's own value": read so only for the
+#: options that have one (None); a -1 given to any other number is range-checked
 _LEGACY_UNSET = (-1, -1.0, "")
+
+
+def _shown(value) -> str:
+    """``-1.0`` as ``-1``: a range error quotes the number as it was typed."""
+    return str(int(value)) if isinstance(value, float) and value.is_integer() else str(value)
+
+
+def _finite(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 @dataclass
@@ -135,33 +147,40 @@ class ExperimentConfig:
             raise ValueError(f"variation_order {self.variation_order!r}: choose {' or '.join(VARIATION_ORDERS)}")
         if self.freeze is not None:
             freeze_groups(self.freeze if "," not in self.freeze else tuple(self.freeze.split(",")))
+        # _finite first: None and NaN fail it, where a bare comparison raises or passes.
         for key, low in (("demos", 1), ("variations_per_scene", 1), ("recovery", 0), ("steps", 0), ("base_steps", 0), ("batch_size", 1), ("warmup_steps", 0),
                          ("episodes", 1), ("max_keyframes", 1), ("videos", 0), ("candidates", 1)):
             value = getattr(self, key)
-            if value is None:  # -1 or "" read as "unset", which only method options may be
-                raise ValueError(f"{key} must be >= {low}, got an unset value (-1 or \"\")")
-            if int(value) < low:
-                raise ValueError(f"{key} must be >= {low}, got {value}")
-        if not 0.0 <= self.mirror <= 1.0:
-            raise ValueError(f"mirror must lie in [0, 1] (a share of the samples), got {self.mirror}")
+            if not _finite(value) or int(value) < low:
+                raise ValueError(f"{key} must be >= {low}, got {_shown(value)}")
+        if not (_finite(self.mirror) and 0.0 <= self.mirror <= 1.0):
+            raise ValueError(f"mirror must lie in [0, 1] (a share of the samples), got {_shown(self.mirror)}")
         for key in ("trans_sigma", "rot_sigma"):
-            if not float(getattr(self, key)) >= 0.0:
+            value = getattr(self, key)
+            if not (_finite(value) and value >= 0.0):
                 raise ValueError(f"{key} must be >= 0 ({'voxels' if key == 'trans_sigma' else 'bins'}; 0: one-hot), "
-                                 f"got {getattr(self, key)}")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
+                                 f"got {_shown(value)}")
+        if not (_finite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr must be > 0, got {_shown(self.lr)}")
         if not self.seeds or any(not isinstance(s, int) for s in self.seeds):
             raise ValueError(f"seeds must be a non-empty list of integers, got {self.seeds}")
         for key, low in (("per_keyframe", 1), ("prompt_length", 0), ("extend_dim", 0), ("contrast_samples", 1)):
             value = getattr(self, key)
-            if value is not None and value < low:
-                raise ValueError(f"{key} must be >= {low} (or unset), got {value}")
-        if self.arrival_radius is not None and not self.arrival_radius > 0:
-            raise ValueError(f"arrival_radius must be > 0 metres (or unset), got {self.arrival_radius}")
-        for key in ("distill_weight", "memory_fraction", "keyframe_share", "contrast_weight"):
+            if value is not None and not (_finite(value) and value >= low):
+                raise ValueError(f"{key} must be >= {low} (or unset), got {_shown(value)}")
+        if self.arrival_radius is not None and not (_finite(self.arrival_radius) and self.arrival_radius > 0):
+            raise ValueError(f"arrival_radius must be > 0 metres (or unset), got {_shown(self.arrival_radius)}")
+        for key in ("distill_weight", "contrast_weight"):
             value = getattr(self, key)
-            if value is not None and value < 0:
-                raise ValueError(f"{key} must be >= 0 (or unset), got {value}")
+            if value is not None and not (_finite(value) and value >= 0):
+                raise ValueError(f"{key} must be >= 0 (or unset), got {_shown(value)}")
+        # Replay and the batch sampler check these again, the sampler only once training starts.
+        share = self.memory_fraction
+        if share is not None and not (_finite(share) and 0 <= share <= 1):
+            raise ValueError(f"memory_fraction must lie in [0, 1] (or unset), got {_shown(share)}")
+        share = self.keyframe_share
+        if share is not None and not (_finite(share) and 0 < share < 1):
+            raise ValueError(f"keyframe_share must lie in (0, 1) (or unset), got {_shown(share)}")
 
     @classmethod
     def field_types(cls) -> dict:
@@ -172,9 +191,12 @@ class ExperimentConfig:
     def from_dict(cls, data: dict) -> "ExperimentConfig":
         if isinstance(data, cls):
             return data
-        names = set(cls.field_types())
-        known = {k: (None if v in _LEGACY_UNSET and not isinstance(v, bool) else v)
-                 for k, v in data.items() if k in names}
+        types = cls.field_types()
+        optional = {k for k, kind in types.items() if type(None) in typing.get_args(kind)}
+        # -1 stays a number where None is no value (lr=-1 is out of range, not "unset").
+        known = {k: (None if _legacy_unset(v) and (k in optional or isinstance(v, str)) else v)
+                 for k, v in data.items() if k in types}
+        names = set(types)
         for key in ("base_policy",):
             if known.get(key) == "":
                 known[key] = None
@@ -202,6 +224,10 @@ class ExperimentConfig:
         if self.freeze is not None:
             out["freeze"] = self.freeze if "," not in self.freeze else tuple(self.freeze.split(","))
         return out
+
+
+def _legacy_unset(value) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, float, str)) and value in _LEGACY_UNSET
 
 
 def coerce(key: str, text: str, default):

@@ -11,7 +11,8 @@ Every file the project writes is one of
 Writes go to a unique temporary name beside the target and are renamed over it, so a
 crash leaves the old file or the new one, never half of one, and two writers never share a
 temporary file. A weights file gets a JSON sidecar (``<name>.json``) with its SHA-256, so a
-file corrupted on disk or in transit is refused instead of producing NaN poses.
+file corrupted on disk or in transit is refused instead of producing NaN poses; without a
+sidecar, the CRC-32 that torch's zip archive keeps of every entry catches the same damage.
 """
 
 from __future__ import annotations
@@ -137,7 +138,9 @@ def load_tensors(path: str | os.PathLike, what: str = "checkpoint") -> Any:
         raise FileNotFoundError(f"{path}: no such {what}")
     if path.stat().st_size == 0:
         raise DataFileError(f"{path}: empty file, not a {what}")
+    _refuse_json(path, what)
     verify_checksum(path, what)
+    check_archive(path, what)
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
@@ -152,6 +155,43 @@ def load_tensors(path: str | os.PathLike, what: str = "checkpoint") -> Any:
             AttributeError, struct.error, MemoryError, OverflowError) as exc:
         first = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
         raise DataFileError(f"{path}: truncated or not a {what} written by torch.save ({first})") from None
+
+
+def _refuse_json(path: Path, what: str) -> None:
+    """A JSON file given where a torch file belongs (most often the sidecar ``policy.json``
+    for ``policy.pt``) would otherwise be reported as a pickle."""
+    with open(path, "rb") as f:
+        head = f.read(64).lstrip()
+    if not head.startswith((b"{", b"[")):
+        return
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return
+    described = path.parent / doc["file"] if isinstance(doc, dict) and isinstance(doc.get("file"), str) \
+        else path.with_suffix(".pt")
+    if described != path and described.is_file():
+        raise DataFileError(f"{path}: a JSON file, the description of {described}, not a {what}; pass {described}")
+    raise DataFileError(f"{path}: a JSON file, not a {what} (a {what} is a file torch.save wrote, such as policy.pt)")
+
+
+def check_archive(path: str | os.PathLike, what: str = "checkpoint") -> None:
+    """Every entry of torch's zip archive against its CRC-32: bytes damaged inside a tensor
+    would otherwise load as weights, and a file without a sidecar has no checksum of its own.
+    One read of the file (tens of milliseconds for 10 MB); a file that is no zip archive is
+    left to ``torch.load`` to judge."""
+    path = Path(path)
+    if not zipfile.is_zipfile(path):
+        return
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, struct.error) as exc:
+        raise DataFileError(f"{path}: damaged {what}: its zip archive cannot be read ({exc})") from None
+    if bad is not None:
+        # torch names the archive's top folder after the file it first wrote: show the entry within.
+        raise DataFileError(f"{path}: corrupted {what}: entry {bad.split('/', 1)[-1]} fails its CRC-32 check "
+                            "(the file changed after it was written)")
 
 
 def read_json(path: str | os.PathLike, what: str = "JSON file", required: Iterable[str] = ()) -> dict:
@@ -261,13 +301,15 @@ def folder_lock(folder: str | os.PathLike):
 
 
 def claim_output(folder: str | os.PathLike, owned: Iterable[str], overwrite: bool = False,
-                 command: str = "this command", resumable: bool = False) -> Path:
+                 command: str = "this command", resumable: bool = False,
+                 resume_flag: Optional[str] = "--resume") -> Path:
     """Make ``folder`` ready for a command that writes the entries ``owned``.
 
     An empty or missing folder is fine. Otherwise, unless ``overwrite``: entries other than
     ``owned`` are never touched (the command refuses, naming them), and entries ``owned``
     are refused too unless the command is ``resumable`` into them. ``overwrite`` deletes
-    only the ``owned`` entries, never anything else.
+    only the ``owned`` entries, never anything else. A refusal names ``resume_flag`` (the
+    option that continues the earlier work; None for a command that cannot) and --overwrite.
     """
     import shutil
 
@@ -286,7 +328,9 @@ def claim_output(folder: str | os.PathLike, owned: Iterable[str], overwrite: boo
             p = folder / name
             shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
     elif ours and not resumable:
+        again = f"pass {resume_flag} to continue it, --overwrite to replace it" if resume_flag \
+            else "pass --overwrite to replace it"
         raise FileExistsError(f"{folder}: already holds {', '.join(ours)} from an earlier {command}; "
-                              "pass --overwrite to replace it, or choose another --out")
+                              f"{again}, or choose another --out")
     folder.mkdir(parents=True, exist_ok=True)
     return folder

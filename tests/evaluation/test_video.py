@@ -5,7 +5,7 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
-from imanip.evaluation.video import CAPTION_PX, SCALE, RolloutRecorder, caption, read_video
+from imanip.evaluation.video import CAPTION_PX, SCALE, RolloutRecorder, caption, plain_text, read_video
 
 
 class FakeEnv:
@@ -45,3 +45,16 @@ def test_recorder_films_between_keyframes_and_holds_the_outcome(tmp_path):
     video = read_video(path)
     assert video.shape[0] == len(rec.frames) and video.shape[1] == 3
     assert video.shape[2:] == (32 * SCALE + CAPTION_PX, 48 * SCALE)
+
+
+def test_captions_get_the_instruction_text_not_a_tensordict_repr():
+    from tensordict import NonTensorData, NonTensorStack, TensorDict
+
+    td = TensorDict({"instruction": NonTensorData("turn left tap")}, batch_size=[])
+    assert plain_text(td.get("instruction")) == "turn left tap"
+    batched = TensorDict({"instruction": NonTensorData("turn left tap", batch_size=[1])}, batch_size=[1])
+    assert plain_text(batched.get("instruction")) == "turn left tap"
+    assert plain_text(NonTensorStack(NonTensorData("a"), NonTensorData("b"))) == "a | b"
+    assert plain_text("open the drawer") == "open the drawer" and plain_text(["one"]) == "one"
+    rec = RolloutRecorder(FakeEnv(), td.get("instruction"), max_keyframes=5)
+    assert rec.instruction == "turn left tap"

@@ -106,7 +106,7 @@ class KeyframeDataset:
         """``path`` if a dataset may be written there: new, empty, or (with ``overwrite``)
         holding a dataset and nothing else."""
         # Replaced later by the atomic swap, so nothing is deleted here (resumable=overwrite).
-        return claim_output(path, ENTRIES, command="imanip record", resumable=overwrite)
+        return claim_output(path, ENTRIES, command="imanip record", resumable=overwrite, resume_flag=None)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "KeyframeDataset":

@@ -164,7 +164,7 @@ def _episode_row(module, env: ManiSkillEnv, skill: str, i: int, seed_base: int, 
 
     def start(td):
         nonlocal recorder
-        recorder = RolloutRecorder(env, str(td.get("instruction")), max_keyframes, video_every).attach()
+        recorder = RolloutRecorder(env, td.get("instruction"), max_keyframes, video_every).attach()
         recorder.snapshot(td["rgb"])
 
     def advance(n, td):

@@ -46,6 +46,21 @@ def _fit(text: str, width_px: int, char_px: int = 6) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def plain_text(value) -> str:
+    """The string a TensorDict's non-tensor entry holds: ``td.get("instruction")`` is a
+    ``NonTensorData`` (``.data``) or, for a batch, a ``NonTensorStack`` (``.tolist()``), whose
+    ``str()`` is their repr, not the text."""
+    if not isinstance(value, (str, bytes)):
+        value = value.tolist() if hasattr(value, "tolist") else getattr(value, "data", value)
+    while isinstance(value, (list, tuple)) and len(value) == 1:  # a batch of one episode
+        value = value[0]
+    if isinstance(value, (list, tuple)):
+        return " | ".join(plain_text(v) for v in value)
+    if isinstance(value, bytes):
+        return value.decode(errors="replace")
+    return str(value)
+
+
 def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float) -> Path:
     """(H, W, 3) uint8 frames -> an H.264 mp4 (written to a temporary name, then renamed)."""
     import imageio
@@ -68,11 +83,11 @@ def read_video(path: str | os.PathLike) -> torch.Tensor:
 class RolloutRecorder:
     """Collects captioned frames of one episode from an env's executor callback."""
 
-    def __init__(self, env, instruction: str, max_keyframes: int, every: int = 2):
+    def __init__(self, env, instruction, max_keyframes: int, every: int = 2):
         if every < 1:
             raise ValueError(f"RolloutRecorder: every must be >= 1, got {every}")
         self.env = env
-        self.instruction = instruction
+        self.instruction = plain_text(instruction)
         self.max_keyframes = max_keyframes
         self.every = every
         self.keyframe = 0

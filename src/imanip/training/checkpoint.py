@@ -43,4 +43,20 @@ def load_policy(path: str | os.PathLike):
     ckpt = load_tensors(path, "policy checkpoint")
     if not isinstance(ckpt, dict) or "policy" not in ckpt:
         raise DataFileError(f"{path}: not a policy checkpoint (no 'policy' entry)")
-    return build_policy(ckpt["policy"], str(path)), ckpt
+    module = build_policy(ckpt["policy"], str(path))  # names a bad weight itself
+    _check_finite(ckpt, str(path))
+    return module, ckpt
+
+
+def _check_finite(obj, source: str, where: str = "") -> None:
+    """A NaN or infinity in any tensor of a policy file (weights, scene bounds, ...) is
+    damage, found at load rather than as NaN poses in the first episode."""
+    if torch.is_tensor(obj):
+        if obj.is_floating_point() and not bool(torch.isfinite(obj).all()):
+            raise DataFileError(f"{source}: {where or '/'} holds NaN or infinite values (a corrupted checkpoint)")
+    elif isinstance(obj, dict):
+        for key, value in obj.items():
+            _check_finite(value, source, f"{where}/{key}")
+    elif isinstance(obj, (list, tuple)):
+        for i, value in enumerate(obj):
+            _check_finite(value, source, f"{where}[{i}]")
