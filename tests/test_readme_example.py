@@ -32,7 +32,7 @@ def test_readme_python_example_runs(tmp_path, monkeypatch):
     code = code.replace("steps=800", "steps=2").replace("base_steps=2500", "base_steps=2")
     code = code.replace("warmup_steps=200", "warmup_steps=1").replace('"runs/mine"', repr(str(tmp_path / "mine")))
     monkeypatch.chdir(tmp_path)
-    scope: dict = {}
+    scope: dict = {"__name__": "__main__"}  # run as a script, its guard open
     exec(compile(code, "README.md", "exec"), scope)
     assert len(scope["doc"]["metrics"]["all"]) == 2
     assert (tmp_path / "mine" / "results.json").is_file()
