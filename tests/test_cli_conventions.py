@@ -110,3 +110,32 @@ def test_run_json_puts_the_results_alone_on_stdout(capsys, tmp_path):
     assert "a table for people" in captured.err
     assert main(["run", str(recipe), "--out", str(tmp_path / "out")]) == 0
     assert capsys.readouterr().out.strip() == "| a table for people |", "without --json the output is as before"
+
+
+@pytest.mark.parametrize("flag, value, message", [("--keyframe-share", "1.5", "must lie in (0, 1), got 1.5"),
+                                                  ("--arrival-radius", "-0.03", "--arrival-radius")])
+def test_train_takes_the_budgets_sampling_options_in_range(capsys, tmp_path, flag, value, message):
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "out"), flag, value])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_train_passes_the_sampling_options_to_its_batches(tmp_path, monkeypatch):
+    import imanip.training.single as single
+    from imanip.data.batches import KeyframeBatches
+    from synthetic_data import synthetic_dataset
+
+    synthetic_dataset(n=8, seed=0, skill="s0").save(tmp_path / "s0")
+    seen = {}
+    original = KeyframeBatches.from_datasets.__func__
+
+    def spy(cls, datasets, **kwargs):
+        # What train asked for is the point here; the sampler's rules have tests of their own
+        # (the synthetic demos carry no keyframe-observation flags to apply them to).
+        seen.update(kwargs)
+        return original(cls, datasets, seed=kwargs["seed"], balance="uniform")
+
+    monkeypatch.setattr(single.KeyframeBatches, "from_datasets", classmethod(spy))
+    assert main(["train", "--data", str(tmp_path / "s0"), "--out", str(tmp_path / "run"), "--steps", "1",
+                 "--warmup-steps", "0", "--keyframe-share", "0.5", "--arrival-radius", "0.03"]) == 0
+    assert seen["keyframe_share"] == 0.5 and seen["arrival_radius"] == 0.03

@@ -60,6 +60,16 @@ def _nonnegative_float(text: str) -> float:
     return value
 
 
+def _open_unit_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < value < 1:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"must lie in (0, 1), got {text}")
+    return value
+
+
 def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -261,7 +271,7 @@ def _cmd_train(args) -> int:
             data=args.data, out=args.out, config=args.config, steps=args.steps, batch_size=args.batch_size,
             lr=args.lr, seed=args.seed, resume=args.resume, augment=not args.no_augment,
             balance=args.balance, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
-            overwrite=args.overwrite,
+            overwrite=args.overwrite, keyframe_share=args.keyframe_share, arrival_radius=args.arrival_radius,
         )
     except (FileNotFoundError, ValueError) as exc:
         return _fail("train", exc)
@@ -588,6 +598,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="batches: every skill and keyframe index equally often, or every stored sample")
     p.add_argument("--warmup-steps", type=_count(0), default=100, help="steps of the learning rate's linear warm-up")
     p.add_argument("--grad-clip", type=_nonnegative_float, default=1.0, help="clip the gradient norm to this (0: off)")
+    p.add_argument("--keyframe-share", type=_open_unit_float, default=None,
+                   help="share of each keyframe index's draws on its keyframe observation, in (0, 1) "
+                        "(default: uniform over its samples; the cpu budgets use 0.5)")
+    p.add_argument("--arrival-radius", type=_positive_float, default=None, metavar="METRES",
+                   help="never draw demo-augmentation frames this close to their target (default: all are "
+                        "drawn; the cpu budgets use 0.03)")
     _resume_or_overwrite(p, "continue from OUT/trainer.pt", "replace an earlier `imanip train` in --out")
     _json_option(p, "print one JSON object (the output is one either way)")
     p.set_defaults(func=_cmd_train)

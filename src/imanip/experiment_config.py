@@ -137,7 +137,8 @@ class ExperimentConfig:
             raise ValueError(f"stop_after_stage must be a stage index >= 0, got {self.stop_after_stage!r}")
         if self.logger not in LOGGERS:
             raise ValueError(f"logger {self.logger!r}: choose one of csv, tensorboard, wandb, none")
-        if not re.fullmatch(r"B\d+(-\d+N\d+)?", self.scenario):
+        # the same form Scenario.parse accepts, checked before any demo is recorded
+        if not re.fullmatch(r"B\d+-\d+N\d+", self.scenario):
             raise ValueError(f"scenario {self.scenario!r}: expected the form Bn-kNm (e.g. B5-5N1)")
         if self.selector not in (None, "none") and self.selector not in SELECTORS:
             raise ValueError(f"selector {self.selector!r}: choose one of {sorted(SELECTORS)} or none")

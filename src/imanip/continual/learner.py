@@ -94,8 +94,6 @@ class LearnerConfig:
     #: start from this trained policy checkpoint instead of a fresh model
     base_policy: Optional[str] = None
     seed: int = 0
-    #: batches of the stage's data for EWC's Fisher
-    fisher_batches: int = 10
     #: samples per forward pass when replay scores a skill's samples
     stats_batch: int = 8
     memory_capacity: int = 100_000

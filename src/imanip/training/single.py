@@ -39,7 +39,10 @@ TRAIN_OUTPUTS = ("policy.pt", "policy.json", "trainer.pt", "trainer.json", "trai
 
 
 def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, seed=0, resume=False, augment=True,
-                 balance="keyframe", warmup_steps=100, grad_clip=1.0, overwrite=False) -> dict:
+                 balance="keyframe", warmup_steps=100, grad_clip=1.0, overwrite=False, keyframe_share=None,
+                 arrival_radius=None) -> dict:
+    """One stage on recorded skills. ``keyframe_share`` and ``arrival_radius`` are the batch
+    sampler's (:class:`~imanip.data.sampling.KeyframeSampler`), as the budgets set them."""
     from torchrl.record.loggers.csv import CSVLogger
 
     dist_utils.init_from_env()  # under torchrun: data-parallel, rank 0 writes
@@ -59,7 +62,8 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
     cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, seed=seed, augment=augment, warmup_steps=warmup_steps,
                       grad_clip=grad_clip or None)
     trainer = StageTrainer(
-        module, [KeyframeActionLoss(module)], KeyframeBatches.from_datasets(datasets, seed=seed, balance=balance), cfg,
+        module, [KeyframeActionLoss(module)], KeyframeBatches.from_datasets(datasets, seed=seed, balance=balance, keyframe_share=keyframe_share,
+                                                                   arrival_radius=arrival_radius), cfg,
         checkpoint=out / "trainer.pt", logger=CSVLogger("train", log_dir=str(out / "logs")),
     )
     t = time.perf_counter()
