@@ -313,3 +313,20 @@ def test_a_base_policy_is_known_by_its_bytes_not_its_path(tmp_path):
     assert one == run_settings(["s0"], LearnerConfig(base_policy=str(b)))
     b.write_bytes(b"other bytes")
     assert one != run_settings(["s0"], LearnerConfig(base_policy=str(b)))
+
+
+def test_a_finetune_runs_stage_policy_is_another_runs_base(datasets, tmp_path):
+    scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
+    ContinualLearner(scenario, preset("finetune"), datasets, offline_evaluator(datasets), tmp_path / "ft", _config(2),
+                     log=lambda *_: None).run(stop_after_stage=0)
+    stage0 = tmp_path / "ft" / "policies" / "stage_0.pt"
+    cfg = _config(2)
+    cfg.base_policy, cfg.base_steps = str(stage0), 0
+    doc = ContinualLearner(scenario, preset("imanip"), datasets, offline_evaluator(datasets), tmp_path / "im", cfg,
+                           log=lambda *_: None).run()
+    assert [s["steps"] for s in doc["stages"]] == [0, 2]
+    # and the grown stage-0 policy of iManip is refused, naming what can be used instead
+    cfg.base_policy = str(tmp_path / "im" / "policies" / "stage_0.pt")
+    with pytest.raises(ValueError, match=r"already grown .* policies/stage_0\.pt"):
+        ContinualLearner(scenario, preset("imanip"), datasets, offline_evaluator(datasets), tmp_path / "im2", cfg,
+                         log=lambda *_: None).run()

@@ -146,7 +146,8 @@ class ContinualLearner:
                 raise ValueError(f"{self.config.base_policy}: trained for scene bounds {have}, the data has {list(bounds)}")
             if module.policy.skills:
                 raise ValueError(f"{self.config.base_policy}: already grown for skills {module.policy.skills}; "
-                                 "start from a policy without prompts")
+                                 "start from a policy without prompts (a finetune or joint run's "
+                                 "policies/stage_0.pt, or imanip train's policy.pt)")
             trained, base = list(ckpt.get("skills") or []), list(self.scenario.stages[0].new)
             if trained and sorted(trained) != sorted(base):
                 raise ValueError(f"{self.config.base_policy}: trained on skills {trained}, but the scenario's base "
