@@ -35,7 +35,11 @@ def test_every_wrong_name_or_range_is_refused_with_what_is_allowed(change, messa
 
 
 def test_unset_method_options_keep_each_methods_own_and_recipe_keys_travel_along():
-    legacy = dict(EXPERIMENT_KEYS, per_keyframe=-1, distill_weight=-1.0, selector="", base_policy="", orders=["a"])
+    for sentinel in (dict(per_keyframe=-1), dict(distill_weight=-1.0)):
+        # no number means "unset": the old -1 is refused, naming the key and how to unset it
+        with pytest.raises(ValueError, match=r"(per_keyframe must be >= 1|distill_weight must be >= 0) \(or none"):
+            ExperimentConfig.from_dict(dict(EXPERIMENT_KEYS, **sentinel))
+    legacy = dict(EXPERIMENT_KEYS, per_keyframe=None, distill_weight=None, selector="", base_policy="", orders=["a"])
     cfg = ExperimentConfig.from_dict(legacy)
     assert cfg.per_keyframe is None and cfg.selector is None and cfg.base_policy is None
     assert cfg.extra == {"orders": ["a"]} and cfg.to_dict()["orders"] == ["a"]

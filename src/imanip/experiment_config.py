@@ -31,9 +31,6 @@ from .models.factory import SIZES
 LOGGERS = ("csv", "tensorboard", "wandb", "none", "")
 #: the evaluation cache's folder inside the experiment's OUT when ``eval_cache`` is ""
 EVAL_CACHE = "eval_cache"
-#: the values older configs used for "the method's own value": read so only for the
-#: options that have one (None); a -1 given to any other number is range-checked
-_LEGACY_UNSET = (-1, -1.0, "")
 
 
 def _shown(value) -> str:
@@ -168,13 +165,13 @@ class ExperimentConfig:
         for key, low in (("per_keyframe", 1), ("prompt_length", 0), ("extend_dim", 0), ("contrast_samples", 1)):
             value = getattr(self, key)
             if value is not None and not (_finite(value) and value >= low):
-                raise ValueError(f"{key} must be >= {low} (or unset), got {_shown(value)}")
+                raise ValueError(f"{key} must be >= {low} (or none: the method's own), got {_shown(value)}")
         if self.arrival_radius is not None and not (_finite(self.arrival_radius) and self.arrival_radius > 0):
             raise ValueError(f"arrival_radius must be > 0 metres (or unset), got {_shown(self.arrival_radius)}")
         for key in ("distill_weight", "contrast_weight"):
             value = getattr(self, key)
             if value is not None and not (_finite(value) and value >= 0):
-                raise ValueError(f"{key} must be >= 0 (or unset), got {_shown(value)}")
+                raise ValueError(f"{key} must be >= 0 (or none: the method's own), got {_shown(value)}")
         # Replay and the batch sampler check these again, the sampler only once training starts.
         share = self.memory_fraction
         if share is not None and not (_finite(share) and 0 <= share <= 1):
@@ -194,9 +191,9 @@ class ExperimentConfig:
             return data
         types = cls.field_types()
         optional = {k for k, kind in types.items() if type(None) in typing.get_args(kind)}
-        # -1 stays a number where None is no value (lr=-1 is out of range, not "unset").
-        known = {k: (None if _legacy_unset(v) and (k in optional or isinstance(v, str)) else v)
-                 for k, v in data.items() if k in types}
+        # An empty string leaves an option unset; a number is always a number, range-checked
+        # (no sentinel: "the method's own value" is None, written `--set key=none`).
+        known = {k: (None if v == "" and k in optional else v) for k, v in data.items() if k in types}
         names = set(types)
         for key in ("base_policy",):
             if known.get(key) == "":
@@ -225,10 +222,6 @@ class ExperimentConfig:
         if self.freeze is not None:
             out["freeze"] = self.freeze if "," not in self.freeze else tuple(self.freeze.split(","))
         return out
-
-
-def _legacy_unset(value) -> bool:
-    return not isinstance(value, bool) and isinstance(value, (int, float, str)) and value in _LEGACY_UNSET
 
 
 def coerce(key: str, text: str, default):
