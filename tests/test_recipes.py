@@ -62,6 +62,10 @@ def test_quickstart_smoke_end_to_end(simulator, tmp_path):
     assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
     assert (tmp_path / "run" / "imanip_heads_seed0" / "report.md").is_file()
     assert (tmp_path / "run" / "imanip_heads_seed0" / "policies" / "stage_1.pt").is_file()
+    # each episode's outcome is kept on its seed, and the closed loop is cached on disk
+    slide = doc["stages"][1]["outcomes"]["slide_block"]
+    assert len(slide["seed"]) == len(slide["success"]) == doc["config"]["episodes"]
+    assert list((tmp_path / "run" / "eval_cache").rglob("*.json")), "no evaluation was cached"
 
 
 def test_policy_digest_tells_policies_apart():
