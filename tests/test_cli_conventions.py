@@ -139,3 +139,11 @@ def test_train_passes_the_sampling_options_to_its_batches(tmp_path, monkeypatch)
     assert main(["train", "--data", str(tmp_path / "s0"), "--out", str(tmp_path / "run"), "--steps", "1",
                  "--warmup-steps", "0", "--keyframe-share", "0.5", "--arrival-radius", "0.03"]) == 0
     assert seen["keyframe_share"] == 0.5 and seen["arrival_radius"] == 0.03
+
+
+def test_train_names_the_model_size_policy_as_the_experiments_do(capsys, tmp_path):
+    parser = build_parser()
+    assert parser.parse_args(["train", "--data", "d", "--out", "o", "--policy", "paper"]).policy == "paper"
+    assert parser.parse_args(["train", "--data", "d", "--out", "o", "--config", "paper"]).policy == "paper"
+    assert "--config is deprecated, use --policy" in capsys.readouterr().err
+    assert parser.parse_args(["train", "--data", "d", "--out", "o"]).policy == "cpu"

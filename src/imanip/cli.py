@@ -268,7 +268,7 @@ def _cmd_train(args) -> int:
               "rate never leaves its warm-up ramp", file=sys.stderr)
     try:
         result = train_policy(
-            data=args.data, out=args.out, config=args.config, steps=args.steps, batch_size=args.batch_size,
+            data=args.data, out=args.out, config=args.policy, steps=args.steps, batch_size=args.batch_size,
             lr=args.lr, seed=args.seed, resume=args.resume, augment=not args.no_augment,
             balance=args.balance, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
             overwrite=args.overwrite, keyframe_share=args.keyframe_share, arrival_radius=args.arrival_radius,
@@ -588,7 +588,11 @@ def build_parser() -> argparse.ArgumentParser:
                  "imanip train --data runs/data/open_drawer runs/data/turn_tap --out runs/base --steps 3000")
     p.add_argument("--data", nargs="+", required=True, help="dataset folders written by `imanip record`")
     p.add_argument("--out", required=True, help="run folder (policy.pt, trainer.pt, logs)")
-    p.add_argument("--config", choices=["cpu", "paper"], default="cpu", help="the policy's size")
+    size = p.add_mutually_exclusive_group()
+    # "policy" as the experiment's key names the model size; --config was this command's old name.
+    size.add_argument("--policy", choices=["cpu", "paper"], default="cpu", help="the policy's size")
+    size.add_argument("--config", dest="policy", choices=["cpu", "paper"], action=_deprecated("--policy"),
+                      default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     p.add_argument("--steps", type=_count(0), default=3000, help="optimiser steps")
     p.add_argument("--batch-size", type=_count(1), default=4, help="samples per step")
     p.add_argument("--lr", type=_positive_float, default=1e-3, help="peak learning rate")
