@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import sys
 import textwrap
 from pathlib import Path
@@ -181,7 +182,7 @@ def _cmd_record(args) -> int:
     try:
         samples, meta, stats = record_skill(
             skill, args.demos, seed=args.seed, augment_every=args.augment_every, progress=progress,
-            keyframes=args.keyframes, workers=args.workers, trajectories=bool(args.trajectory),
+            keyframes=args.keyframes, workers=args.workers or os.cpu_count() or 1, trajectories=bool(args.trajectory),
             variations_per_scene=args.variations_per_scene, recovery=recovery_config(args.recovery),
             variation_order=args.variation_order,
         )
@@ -548,7 +549,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--augment-every", type=_count(0), default=10, help="demo-augmentation stride in frames (0: off)")
     p.add_argument("--keyframes", choices=KEYFRAME_SOURCES, default="waypoints",
                    help="keyframe labels: the expert's commanded waypoints, or PerAct's discovery on the dense trajectory")
-    p.add_argument("--workers", type=_count(1), default=1, help="processes attempting seeds side by side (same demos)")
+    p.add_argument("--workers", type=_count(1), default=None,
+                   help="processes attempting seeds side by side; the demos are the same for any number "
+                        "(default: by core count)")
     p.add_argument("--variations-per-scene", type=_count(1), default=1,
                    help="record each scene in this many variations (the seed's own and the next ones)")
     p.add_argument("--recovery", type=_count(0), default=0, metavar="N",
