@@ -18,7 +18,9 @@ One JSON object per line:
   ``drift``: each parameter group's relative L2 distance from the base; ``buffers_changed``;
 * last, the summary: closed-loop success per stage (``--episodes`` per skill on the
   evaluation's seeds; the base's is computed once per base file and episode count and kept
-  beside it as ``<base>.eval<N>.json``), Old/New/All, forgetting, trainable parameters,
+  beside it as ``<base>.eval<N>.json``; an old skill whose outputs are bit-identical to the
+  base's, by :func:`~imanip.evaluation.cache.outputs_fingerprint`, keeps the base's episodes
+  instead of replaying them), Old/New/All, forgetting, trainable parameters,
   wall times, the hardware and the command. ``--out FILE`` also writes it, as a results file
   with the curve and the evaluations inside.
 
@@ -109,6 +111,8 @@ def main(argv=None) -> int:
     p.add_argument("--method", default="imanip", help="a method preset (imanip, finetune, joint, er, tib, ...)")
     p.add_argument("--set", dest="options", action="append", default=[], metavar="OPTION=VALUE",
                    help="a method option (Method.configure: selector, per_keyframe, distill_weight, freeze, ...)")
+    p.add_argument("--resimulate-unchanged", action="store_true",
+                   help="simulate old skills whose outputs are bit-identical to the base's too")
     p.add_argument("--data-dir", default="runs/data")
     p.add_argument("--demos", type=int, default=20, help="training demos per skill")
     p.add_argument("--new-demos", type=int, default=0, help="training demos of each new skill (0: --demos)")
@@ -146,6 +150,7 @@ def main(argv=None) -> int:
     from imanip.continual.metrics import compute_metrics
     from imanip.continual.probe import StageProbe
     from imanip.evaluation import evaluate_skills
+    from imanip.evaluation.cache import outputs_fingerprint
     from imanip.experiment import prepare_datasets
     from imanip.registry import skills as registered
     from imanip.training.checkpoint import load_policy, save_policy
@@ -194,7 +199,7 @@ def main(argv=None) -> int:
     from imanip.continual.methods import Method
 
     probed = Method(method.name, method.plugins + (probe,))
-    closed = {}
+    closed, base_prints = {}, {}
 
     def evaluate(module, skills, stage=None):
         if not args.episodes:
@@ -202,13 +207,23 @@ def main(argv=None) -> int:
         if stage == 0:
             doc = base_success(base, skills, args.episodes, args.max_keyframes, workers, module, log)
             closed[0] = doc
+            base_prints.update({s: outputs_fingerprint(module, s) for s in skills})
             return {s: doc["success"][s] for s in skills}
+        # An old skill whose outputs did not change (the same fingerprint as the grown base's,
+        # imanip.evaluation.cache) plays the base's episodes again: its seeds and planning are
+        # fixed, so it is not simulated twice unless --resimulate-unchanged says.
+        same = [] if args.resimulate_unchanged else [
+            s for s in skills if s in base_prints and outputs_fingerprint(module, s) == base_prints[s]]
+        todo = [s for s in skills if s not in same]
+        if same:
+            log(f"outputs unchanged since the base for {same}: their base episodes stand")
         t0 = time.perf_counter()
-        res = evaluate_skills(module, list(skills), args.episodes, max_keyframes=args.max_keyframes, workers=workers)
+        res = evaluate_skills(module, todo, args.episodes, max_keyframes=args.max_keyframes, workers=workers) if todo else {}
         res.pop("_seconds", None)
-        closed[stage] = dict(seconds=round(time.perf_counter() - t0, 1), success={s: r["success"] for s, r in res.items()},
-                             detail=closed_loop_detail(res))
-        return {s: r["success"] for s, r in res.items()}
+        success = {s: closed[0]["success"][s] for s in same} | {s: r["success"] for s, r in res.items()}
+        closed[stage] = dict(seconds=round(time.perf_counter() - t0, 1), success=success,
+                             detail=closed_loop_detail(res), unchanged_from_base=same)
+        return {s: success[s] for s in skills}
 
     train = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup_steps=args.warmup,
                         schedule=args.schedule, augment=args.augment, seed=args.seed, progress=False)

@@ -3,6 +3,8 @@
     python benchmarks/train_step.py            # cpu at batch 1 and 4 (with and without the
                                                # learning changes), voxeliser, paper (guarded)
     python benchmarks/train_step.py --no-paper
+    python benchmarks/train_step.py --reference  # the cpu policy against a PerAct-shaped
+                                                 # network of the same size, one run, ratios
 
 One step = voxelise a 16k-point cloud per sample (one 128x128 camera), forward,
 the four cross-entropy losses, backward, Adam. ``paper`` runs in a child process under
@@ -164,6 +166,47 @@ def bench_groupnorm(seconds: float) -> dict:
     return out
 
 
+def make_reference_trainer(cfg: PolicyConfig):
+    from peract_reference import PerActReference, reference_loss
+
+    net = PerActReference(cfg).train()
+    opt, name = make_adam(net.parameters())
+
+    def step(td):
+        loss = reference_loss(net, td)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return step, name, sum(p.numel() for p in net.parameters())
+
+
+def bench_reference(seconds: float, rounds: int = 5) -> dict:
+    """The cpu policy's step against the PerAct-shaped reference's (benchmarks/peract_reference.py)
+    on the same synthetic batches, windows alternated so both see the same load."""
+    torch.manual_seed(0)
+    cfg = PolicyConfig.cpu()
+    ours, ours_opt = make_trainer(VoxelPolicy(cfg).train())
+    ref, ref_opt, ref_params = make_reference_trainer(cfg)
+    out = {"optimizer": {"imanip_cpu": ours_opt, "peract_reference": ref_opt},
+           "params": {"imanip_cpu": sum(p.numel() for p in VoxelPolicy(cfg).parameters()),
+                      "peract_reference": ref_params},
+           "autocast_here": str(autocast_dtype(cfg.autocast, torch.device("cpu")))}
+    for b in (1, 4):
+        td = synthetic_batch(cfg, b)
+        for step in (ours, ref):  # warm both
+            for _ in range(2):
+                step(td)
+        rates = {"imanip_cpu": [], "peract_reference": []}
+        for _ in range(rounds):
+            for name, step in (("imanip_cpu", ours), ("peract_reference", ref)):
+                rates[name].append(steps_per_second(step, td, 0, seconds / rounds, windows=1)["median"])
+        med = {k: sorted(r)[len(r) // 2] for k, r in rates.items()}
+        out[f"b{b}"] = {"steps_per_s_median": med, "steps_per_s_windows": rates,
+                        "ratio_imanip_over_reference": round(med["imanip_cpu"] / med["peract_reference"], 3)}
+    return out
+
+
 def bench_voxelizer() -> dict:
     out = {}
     for v in (32, 100):
@@ -229,6 +272,8 @@ def main(argv=None) -> None:
     parser.add_argument("--paper-timeout", type=float, default=300.0, help="seconds allowed for the paper child")
     parser.add_argument("--seconds", type=float, default=10.0, help="timed seconds per cpu measurement")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--reference", action="store_true",
+                        help="only the cpu policy against the PerAct-shaped reference, both batch sizes")
     parser.add_argument("--paper-child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.threads:
@@ -237,6 +282,11 @@ def main(argv=None) -> None:
         paper_child()
         return
     result = {"torch": torch.__version__, "threads": torch.get_num_threads(), "load_avg_1m_start": os.getloadavg()[0]}
+    if args.reference:
+        result["reference"] = bench_reference(args.seconds)
+        result["load_avg_1m_end"] = os.getloadavg()[0]
+        print(json.dumps(result))
+        return
     result["cpu"] = bench_cpu(args.seconds)
     # Same run, same load: what GroupNorm and the proprio/LayerNorm heads cost.
     result["cpu_without_learning_changes"] = bench_cpu(args.seconds, **PERACT_HEADS)

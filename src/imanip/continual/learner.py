@@ -50,15 +50,13 @@ from ..training.single import make_policy
 from ..training.trainer import StageTrainer, TrainConfig, seed_everything
 from .methods import Method
 from .metrics import compute_metrics
-from .plugins import Plugin, StageContext
+from .plugins import PluginStepHooks, StageContext
 from .scenario import Scenario
+from ..evaluation.evaluator import Evaluator, as_evaluator
 from .settings import run_settings, settings_diff
 
-#: ``evaluate(module, skills) -> {skill: rate}``, or ``{skill: {"success": rate, ...}}`` with
-#: per-episode lists (``per_episode``, ``per_episode_seed``, ``per_episode_variation``,
-#: ``per_episode_keyframes``, ``per_episode_reason``) that the stage's record keeps.
-Evaluator = Callable[[object, list], Mapping[str, object]]
-
+# An evaluator (imanip.evaluation.evaluator.Evaluator) answers {skill: rate}, or
+# {skill: {"success": rate, ...}} with per-episode lists that the stage's record keeps:
 OUTCOME_FIELDS = (("seed", "per_episode_seed"), ("variation", "per_episode_variation"), ("success", "per_episode"),
                   ("keyframes", "per_episode_keyframes"), ("reason", "per_episode_reason"))
 
@@ -128,7 +126,7 @@ class ContinualLearner:
         self.scenario = scenario
         self.method = method
         self.datasets = datasets
-        self.evaluate = evaluate
+        self.evaluate = as_evaluator(evaluate)
         self.out = Path(out)
         self.config = config
         self.logger = logger
@@ -284,15 +282,16 @@ class ContinualLearner:
                 source = p.batch_source(ctx, source)
             losses = [KeyframeActionLoss(module, trans_sigma=cfg.trans_sigma, rot_sigma=cfg.rot_sigma)] + [loss for p in self.plugins for loss in p.losses(ctx)]
             stage_dir = self.out / f"stage_{stage.index}"
-            stepped = [p for p in self.plugins if type(p).after_step is not Plugin.after_step]
+            stepped = [p for p in self.plugins if p.overrides("after_step")]
 
             def on_step(step, scalars, ctx=ctx, stepped=stepped):
                 for p in stepped:
                     p.after_step(ctx, step, scalars)
 
+            hooks = PluginStepHooks(self.plugins, ctx)
             trainer = StageTrainer(module, losses, source, cfg, checkpoint=stage_dir / "trainer.pt",
                                    logger=self.logger, tag=f"stage{stage.index}",
-                                   on_step=on_step if stepped else None)
+                                   on_step=on_step if stepped else None, step_hooks=hooks if hooks else None)
             trainable, total = count_parameters(module)
             self.log(f"stage {stage.index}: new {list(stage.new)}, {trainable}/{total} trainable parameters")
             stop = stop_in_stage[1] if stop_in_stage and stop_in_stage[0] == stage.index else None
@@ -339,17 +338,7 @@ class ContinualLearner:
         return doc
 
     def _evaluate(self, module, stage):
-        """The evaluator on the stage's learned skills; one that takes ``stage``/``out``/``logger``
-        keywords (to film into the run, say) gets them."""
-        import inspect
-
-        try:
-            params = inspect.signature(self.evaluate).parameters
-        except (TypeError, ValueError):
-            params = {}
-        context = dict(stage=stage.index, out=self.out, logger=self.logger)
-        kwargs = {k: v for k, v in context.items() if k in params}
-        return self.evaluate(module, list(stage.learned), **kwargs)
+        return self.evaluate(module, list(stage.learned), stage=stage.index, out=self.out, logger=self.logger)
 
     # -- the logger -----------------------------------------------------------------------
     def _log_stage(self, t: int, results: list) -> None:

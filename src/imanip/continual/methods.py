@@ -18,7 +18,7 @@ from typing import Any
 
 from .plugins import (
     EWC, FREEZE_POLICIES, PLUGINS, Distillation, Extension, Freeze, JointTraining, LwF, Plugin, Prompts, Replay,
-    SkillHeads,
+    SkillHeads, check_hooks,
 )
 
 #: values of a plugin's main option that mean "without this plugin"
@@ -35,6 +35,8 @@ class Method:
         bad = [p for p in plugins if not isinstance(p, Plugin)]
         if bad:
             raise TypeError(f"method {self.name}: plugins must be Plugin instances, got {[type(p).__name__ for p in bad]}")
+        for p in plugins:
+            check_hooks(p)
         kinds = [p.kind for p in plugins if p.kind]
         twice = sorted({k for k in kinds if kinds.count(k) > 1})
         if twice:

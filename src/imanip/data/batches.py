@@ -15,7 +15,7 @@ the target voxel is recomputed from the continuous keyframe position.
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Optional, Protocol, Sequence, runtime_checkable
 
 import torch
 from tensordict import NonTensorStack, TensorDict, TensorDictBase
@@ -25,6 +25,31 @@ from ..envs.camera import depth_to_points
 from ..models.voxelizer import point_to_voxel_index
 from .columns import in_memory
 from .sampling import KeyframeSampler
+
+
+@runtime_checkable
+class BatchSource(Protocol):
+    """What a training stage draws its batches from (:class:`KeyframeBatches`,
+    :class:`MixedBatches`, the replay memory, or a user's own).
+
+    * ``len(source)``: the rows it can draw from (0: none, the stage refuses to start);
+    * ``sample(n)``: ``n`` rows as a TensorDict with the stored sample columns and their
+      texts under ``"instruction"`` (a ``NonTensorStack``);
+    * ``state_dict()`` / ``load_state_dict(state)``: the random stream's position, plain
+      data, saved in every training checkpoint so that a resumed stage draws what an
+      uninterrupted one would;
+    * ``reseed(seed)``: start another stream (each rank of a distributed run draws its own).
+    """
+
+    def __len__(self) -> int: ...
+
+    def sample(self, batch_size: int) -> TensorDict: ...
+
+    def state_dict(self) -> dict: ...
+
+    def load_state_dict(self, state: dict) -> None: ...
+
+    def reseed(self, seed: int) -> None: ...
 
 
 def to_policy_batch(samples: TensorDictBase, bounds, voxel_size: int,
@@ -164,6 +189,10 @@ class MixedBatches:
             raise ValueError(f"MixedBatches: shares must be >= 0 and sum to 1, got {list(shares)}")
         self.sources = list(sources)
         self.shares = [float(s) for s in shares]
+
+    def __len__(self) -> int:
+        """Rows the sources with a positive share can draw from."""
+        return sum(len(s) for s, p in zip(self.sources, self.shares) if p > 0)
 
     def counts(self, batch_size: int) -> list[int]:
         """Rows per source: the shares rounded, every source with a positive share and rows

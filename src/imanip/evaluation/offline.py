@@ -76,7 +76,7 @@ def action_match_rate(module, dataset, batch: int = 8) -> float:
 def offline_evaluator(datasets: Mapping):
     """An evaluator for :class:`~imanip.continual.ContinualLearner` that needs no simulator."""
 
-    def evaluate(module, skills):
+    def evaluate(module, skills, stage=None, out=None, logger=None):
         return {s: action_match_rate(module, datasets[s]) for s in skills}
 
     return evaluate

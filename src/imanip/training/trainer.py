@@ -21,14 +21,14 @@ import random
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Callable, Optional, Protocol, Sequence
 
 import numpy as np
 import torch
 
 from .. import distributed as dist_utils
 from ..observation import TCP_SLICE
-from ..data.batches import to_policy_batch
+from ..data.batches import BatchSource, to_policy_batch
 from ..files import DataFileError, load_tensors, save_described
 from .averaging import WeightAverage
 from .checkpoint import policy_state
@@ -105,6 +105,16 @@ class TrainResult:
     steps_run: int = 0
 
 
+class StepHooks(Protocol):
+    """What :class:`StageTrainer` calls inside each training step (see its ``step_hooks``)."""
+
+    def before_backward(self, step: int) -> None: ...
+
+    def after_backward(self, step: int) -> None: ...
+
+    def after_update(self, step: int) -> None: ...
+
+
 def steps_to_plateau(history: Sequence[float], window: int = 50, tolerance: float = 0.05) -> int:
     """The first step whose running mean loss is within ``tolerance`` of the last window's mean."""
     h = np.asarray(history, dtype=np.float64)
@@ -160,13 +170,20 @@ class StageTrainer:
         on_step: called after every step of ``fit`` with the step count and the step's
             scalars (losses, ``grad_norm``): measurements during a stage; it must leave the
             module's weights and the random streams as it found them, or resuming changes.
+        step_hooks: a :class:`StepHooks` whose methods run inside every step (1-based step
+            count): ``before_backward`` (``.grad`` is free; zeroed after it),
+            ``after_backward`` (the step's gradients, before clipping and the update) and
+            ``after_update``. A hook that draws random numbers must draw them from a stream
+            it saves, or a resumed stage differs from an uninterrupted one.
     """
 
     def __init__(self, module, losses: Sequence, sampler, config: TrainConfig,
                  checkpoint: Optional[str | Path] = None, logger=None, tag: str = "train",
                  extra_state: Optional[Callable[[], dict]] = None,
-                 on_step: Optional[Callable[[int, dict], None]] = None):
+                 on_step: Optional[Callable[[int, dict], None]] = None,
+                 step_hooks: Optional["StepHooks"] = None):
         self.module = module
+        self.step_hooks = step_hooks
         self.losses = list(losses)
         self.sampler = sampler
         self.config = config
@@ -189,9 +206,14 @@ class StageTrainer:
             raise ValueError(f"StageTrainer: the global batch {config.batch_size} does not split over {self.world} ranks")
         self.local_batch = config.batch_size // self.world
         self.aug_generator = torch.Generator().manual_seed(dist_utils.rank_seed(config.seed) + 1)
+        if not isinstance(sampler, BatchSource):
+            missing = [m for m in ("__len__", "sample", "state_dict", "load_state_dict", "reseed")
+                       if not callable(getattr(sampler, m, None))]
+            raise TypeError(f"StageTrainer: the batch source {type(sampler).__name__} lacks {missing} "
+                            f"(the BatchSource contract, imanip.data.batches)")
+        if len(sampler) == 0:
+            raise ValueError(f"StageTrainer: the batch source {type(sampler).__name__} holds no rows")
         if dist_utils.rank() > 0:
-            if not hasattr(sampler, "reseed"):
-                raise ValueError(f"StageTrainer: a distributed run needs a sampler with reseed(); got {type(sampler).__name__}")
             sampler.reseed(dist_utils.rank_seed(config.seed))
         self.ddp = None
         if self.world > 1:
@@ -343,12 +365,19 @@ class StageTrainer:
             for key, value in out.items():
                 terms[key] = value
         total = sum(v for k, v in terms.items() if k.startswith("loss_"))
+        hooks, step = self.step_hooks, self.step + 1
+        if hooks is not None:
+            hooks.before_backward(step)
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
+        if hooks is not None:
+            hooks.after_backward(step)
         grad_norm = None
         if self.config.grad_clip:
             grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.config.grad_clip)
         self.optimizer.step()
+        if hooks is not None:
+            hooks.after_update(step)
         self.scheduler.step()
         if self.average is not None:
             self.average.update()

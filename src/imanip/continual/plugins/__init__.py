@@ -5,7 +5,7 @@ plugins; :data:`PLUGINS` maps each plugin's ``kind`` to its class, and a new plu
 subclass of :class:`Plugin` (it need not be registered to be used in a method).
 """
 
-from .base import Plugin, StageContext
+from .base import HOOKS, Plugin, PluginStepHooks, StageContext, check_hooks
 from .contrast import InstructionContrast
 from .distillation import Distillation
 from .ewc import EWC
@@ -21,7 +21,7 @@ PLUGINS = {cls.kind: cls for cls in (Replay, Prompts, Extension, Freeze, Distill
                                      InstructionContrast, SkillHeads)}
 
 __all__ = [
-    "Plugin", "StageContext", "TeacherPlugin", "Replay", "Prompts", "Extension", "Freeze", "Distillation", "LwF",
+    "Plugin", "StageContext", "HOOKS", "check_hooks", "PluginStepHooks", "TeacherPlugin", "Replay", "Prompts", "Extension", "Freeze", "Distillation", "LwF",
     "EWC", "JointTraining", "InstructionContrast", "SkillHeads", "PLUGINS", "FREEZE_POLICIES", "freeze_groups", "make_teacher",
     "sample_stats",
 ]

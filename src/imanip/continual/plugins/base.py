@@ -9,7 +9,12 @@ calls, on every plugin of the method, in this order::
     training_skills(ctx, skills)  which skills' data the stage trains on
     batch_source(ctx, source)     wrap the batch source (replay mixes its memory in)
     losses(ctx)                   loss modules added to the action loss
-        ... the stage trains; after every step: after_step(ctx, step, scalars) ...
+        ... the stage trains; in every step:
+            before_backward(ctx, step)   .grad is free to use (the trainer zeroes it next)
+            after_backward(ctx, step)    the step's gradients are in .grad, before clipping
+                                         and the update (a gradient projection acts here)
+            after_update(ctx, step)      the optimiser has updated the weights
+            after_step(ctx, step, scalars)   the step's losses and gradient norm ...
     after_training(ctx)           select exemplars, consolidate weights
         ... the stage is evaluated ...
     stage_record(ctx)             entries for the stage's row in results.json
@@ -22,12 +27,15 @@ delete what the previous one named).
 A plugin is a dataclass: its fields are the options a user sets (``Method.configure``),
 checked in ``__post_init__``; its state lives in attributes it creates in
 ``start(config)`` (the learner's configuration, at the start of every run), so one
-configured method can run many times. Every hook is optional.
+configured method can run many times. Every hook is optional; a public method whose name
+looks like a hook and is not one (``after_stpe``, ``on_step``) is refused when the method is
+built (:func:`check_hooks`), since the learner would never call it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Mapping, Optional
@@ -89,6 +97,17 @@ class Plugin:
     def losses(self, ctx: StageContext) -> list:
         return []
 
+    def before_backward(self, ctx: StageContext, step: int) -> None:
+        """Before step ``step`` (1-based) computes its gradients: the ``.grad`` fields are free
+        to use (a reference gradient, say), the trainer zeroes them after this hook."""
+
+    def after_backward(self, ctx: StageContext, step: int) -> None:
+        """The step's gradients are in ``.grad`` (averaged over ranks in a distributed run),
+        before clipping and the optimiser's update: a plugin may change them in place."""
+
+    def after_update(self, ctx: StageContext, step: int) -> None:
+        """After the optimiser's update of step ``step`` (before the weight average's)."""
+
     def after_step(self, ctx: StageContext, step: int, scalars: dict) -> None:
         """After training step ``step`` (1-based) with its scalars (``loss``, ``loss_*``,
         ``grad_norm``). A plugin that measures must leave weights and random streams as they
@@ -109,6 +128,11 @@ class Plugin:
     def committed(self, run_dir: Path, state: Optional[dict]) -> None:
         pass
 
+    @classmethod
+    def overrides(cls, hook: str) -> bool:
+        """Whether this plugin's class defines ``hook`` itself (the learner skips the others)."""
+        return getattr(cls, hook) is not getattr(Plugin, hook)
+
     # -- options --------------------------------------------------------------------------
     @classmethod
     def option_names(cls) -> tuple[str, ...]:
@@ -120,3 +144,54 @@ class Plugin:
     def spec(self) -> dict:
         """Plain data naming the plugin and its options (results, checkpoints, loggers)."""
         return dict(kind=self.kind, **{k: list(v) if isinstance(v, tuple) else v for k, v in self.options().items()})
+
+
+#: every hook the learner calls (see the module docstring)
+HOOKS = ("start", "before_stage", "grow", "freeze_parameters", "training_skills", "batch_source", "losses",
+         "before_backward", "after_backward", "after_update", "after_step", "after_training", "stage_record",
+         "save", "load", "committed")
+_HOOK_PREFIXES = ("before_", "after_", "on_")
+
+
+def check_hooks(plugin: Plugin) -> None:
+    """Refuse a plugin whose class defines a public method named like a hook that is none:
+    a misspelt hook would otherwise never run, silently."""
+    cls = type(plugin)
+    known = set(dir(Plugin))
+    for klass in cls.__mro__:
+        if klass is Plugin or not issubclass(klass, Plugin):
+            continue
+        for name, value in vars(klass).items():
+            if name.startswith("_") or name in known or not callable(value):
+                continue
+            close = difflib.get_close_matches(name, HOOKS, n=1, cutoff=0.8)
+            if close or name.startswith(_HOOK_PREFIXES):
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise ValueError(f"plugin {cls.__name__}: {name!r} is not a hook, so the learner would never call "
+                                 f"it{hint}; the hooks are {list(HOOKS)} (rename a helper with a leading '_')")
+
+
+class PluginStepHooks:
+    """The plugins' per-step hooks bound to a stage's context, in the trainer's
+    :class:`~imanip.training.trainer.StepHooks` form; false when no plugin defines any, so
+    that the trainer's steps stay free of empty calls."""
+
+    def __init__(self, plugins, ctx: StageContext):
+        self.ctx = ctx
+        self.by_hook = {name: [p for p in plugins if p.overrides(name)]
+                        for name in ("before_backward", "after_backward", "after_update")}
+
+    def __bool__(self) -> bool:
+        return any(self.by_hook.values())
+
+    def before_backward(self, step: int) -> None:
+        for p in self.by_hook["before_backward"]:
+            p.before_backward(self.ctx, step)
+
+    def after_backward(self, step: int) -> None:
+        for p in self.by_hook["after_backward"]:
+            p.after_backward(self.ctx, step)
+
+    def after_update(self, step: int) -> None:
+        for p in self.by_hook["after_update"]:
+            p.after_update(self.ctx, step)
