@@ -74,6 +74,7 @@ def parse_value(text: str):
 def policy_overrides(pairs) -> dict:
     from imanip.models.config import PolicyConfig
 
+    defaults = PolicyConfig()
     fields = {f.name for f in dataclasses.fields(PolicyConfig)}
     out = {}
     for pair in pairs:
@@ -82,7 +83,9 @@ def policy_overrides(pairs) -> dict:
             raise SystemExit(f"learning.py: --set expects key=value, got {pair!r}")
         if key not in fields:
             raise SystemExit(f"learning.py: --set {key}: not a PolicyConfig field; known: {', '.join(sorted(fields))}")
-        out[key] = parse_value(value)
+        # tuple fields (unet_channels, scene_bounds) take comma-separated values: 16 or 16,32
+        tupled = isinstance(getattr(defaults, key), tuple)
+        out[key] = tuple(parse_value(v) for v in value.split(",")) if tupled else parse_value(value)
     return out
 
 

@@ -3,7 +3,8 @@
 Written from PerAct's published architecture (Shridhar et al., CoRL 2022, "Perceiver-Actor"),
 at the size of the policy it is compared with (``PolicyConfig.cpu``: a 32^3 voxel grid of
 10 channels (RGB, XYZ, occupancy, voxel index), 16 image channels, 128 latents of width 128,
-six latent self-attention layers of 4 heads of 32, cross-attention heads of 32). The parts, in PerAct's order:
+six latent self-attention layers), with PerAct's attention widths (8 heads of 64; one
+cross-attention head of 64) or the policy's own (``attention="policy"``). The parts, in PerAct's order:
 
 * a 1^3 convolution of the voxel grid to 16 channels (``d0``), then the patch embedding, a
   3D convolution with a 5^3 kernel and stride 4 (32^3 -> 8^3 patches);
@@ -15,8 +16,8 @@ six latent self-attention layers of 4 heads of 32, cross-attention heads of 32).
   to the latents;
 * a transposed 3D convolution back to 32^3, concatenated with ``d0``, a 3^3 convolution,
   and a 3^3 convolution to one translation logit per voxel;
-* rotation, gripper and collision logits from an MLP over the max- and mean-pooled
-  features of that full-resolution map and the pooled latent output.
+* rotation, gripper and collision logits from an MLP over a strided 3^3 convolution of
+  that map, max- and mean-pooled, and the max-pooled output tokens.
 
 It is a timing reference only: no dropout, no normalisation in the convolutions (PerAct
 uses none in its voxel path), float32. The language tokens are the ``cpu`` policy's own
@@ -101,12 +102,19 @@ class PerActReference(nn.Module):
         patch_kernel: int = 5,
         patch_stride: int = 4,
         rotation_bins: int = 72,
+        attention: str = "peract",
     ):
         super().__init__()
-        # The latent array and attention widths are the compared policy's own, so that the
-        # two differ in their architecture, not in their size.
+        # The latent array is the compared policy's own (128 x 128, depth 6 in the cpu size).
+        # Its attention widths are PerAct's (8 latent heads of 64, one cross head of 64) or,
+        # with attention="policy", the compared policy's own.
         num_latents, latent_dim, depth = cfg.num_latents, cfg.latent_dim, cfg.depth
-        latent_heads, latent_dim_head, cross_dim_head = cfg.latent_heads, cfg.latent_dim_head, cfg.cross_dim_head
+        if attention == "peract":
+            latent_heads, latent_dim_head, cross_dim_head = 8, 64, 64
+        elif attention == "policy":
+            latent_heads, latent_dim_head, cross_dim_head = cfg.latent_heads, cfg.latent_dim_head, cfg.cross_dim_head
+        else:
+            raise ValueError(f"PerActReference: attention must be 'peract' or 'policy', got {attention!r}")
         v = cfg.voxel_size
         if v % patch_stride:
             raise ValueError(f"PerActReference: voxel_size {v} is not a multiple of patch_stride {patch_stride}")
@@ -131,6 +139,7 @@ class PerActReference(nn.Module):
             nn.ConvTranspose3d(input_dim, c, patch_stride, stride=patch_stride), _act())
         self.final = nn.Sequential(nn.Conv3d(2 * c, c, 3, padding=1), _act())
         self.trans = nn.Conv3d(c, 1, 3, padding=1)
+        self.summary = nn.Sequential(nn.Conv3d(c, c, 3, stride=3), _act())
         self.heads = nn.Sequential(
             nn.Linear(2 * c + input_dim, 256), _act(), nn.Linear(256, 256), _act(),
             nn.Linear(256, 3 * rotation_bins + 2 + 2))
@@ -152,7 +161,8 @@ class PerActReference(nn.Module):
         x = x.transpose(1, 2).reshape(b, -1, g, g, g)
         feat = self.final(torch.cat([self.up(x), d0], dim=1))
         trans = self.trans(feat).flatten(1)  # (B, V^3)
-        pooled = torch.cat([feat.amax(dim=(2, 3, 4)), feat.mean(dim=(2, 3, 4)), latents.mean(1)[:, : x.shape[1]]], 1)
+        coarse = self.summary(feat)
+        pooled = torch.cat([coarse.amax(dim=(2, 3, 4)), coarse.mean(dim=(2, 3, 4)), x.amax(dim=(2, 3, 4))], 1)
         rest = self.heads(pooled)
         r = self.rotation_bins
         return {

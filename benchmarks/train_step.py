@@ -166,10 +166,10 @@ def bench_groupnorm(seconds: float) -> dict:
     return out
 
 
-def make_reference_trainer(cfg: PolicyConfig):
+def make_reference_trainer(cfg: PolicyConfig, attention: str = "peract"):
     from peract_reference import PerActReference, reference_loss
 
-    net = PerActReference(cfg).train()
+    net = PerActReference(cfg, attention=attention).train()
     opt, name = make_adam(net.parameters())
 
     def step(td):
@@ -181,29 +181,37 @@ def make_reference_trainer(cfg: PolicyConfig):
     return step, name, sum(p.numel() for p in net.parameters())
 
 
+#: the base recipe's policy settings (docs/results/continual/base5_train.json): no dropout,
+#: as the reference has none
+RECIPE = dict(input_dropout=0.0, attn_dropout=0.0)
+
+
 def bench_reference(seconds: float, rounds: int = 5) -> dict:
-    """The cpu policy's step against the PerAct-shaped reference's (benchmarks/peract_reference.py)
-    on the same synthetic batches, windows alternated so both see the same load."""
+    """The cpu policy's step (the base recipe's settings) against the PerAct-shaped
+    reference's (benchmarks/peract_reference.py), with PerAct's attention widths and with
+    the policy's, on the same synthetic batches, windows alternated so all see the same load."""
     torch.manual_seed(0)
-    cfg = PolicyConfig.cpu()
-    ours, ours_opt = make_trainer(VoxelPolicy(cfg).train())
-    ref, ref_opt, ref_params = make_reference_trainer(cfg)
-    out = {"optimizer": {"imanip_cpu": ours_opt, "peract_reference": ref_opt},
-           "params": {"imanip_cpu": sum(p.numel() for p in VoxelPolicy(cfg).parameters()),
-                      "peract_reference": ref_params},
+    cfg = PolicyConfig.cpu(**RECIPE)
+    policy = VoxelPolicy(cfg).train()
+    ours, ours_opt = make_trainer(policy)
+    arms = {"imanip_cpu": ours}
+    out = {"policy_settings": RECIPE, "optimizer": {"imanip_cpu": ours_opt},
+           "params": {"imanip_cpu": sum(p.numel() for p in policy.parameters())},
            "autocast_here": str(autocast_dtype(cfg.autocast, torch.device("cpu")))}
+    for name, attention in (("peract_reference", "peract"), ("peract_reference_policy_widths", "policy")):
+        arms[name], out["optimizer"][name], out["params"][name] = make_reference_trainer(cfg, attention)
     for b in (1, 4):
         td = synthetic_batch(cfg, b)
-        for step in (ours, ref):  # warm both
+        for step in arms.values():  # warm every arm
             for _ in range(2):
                 step(td)
-        rates = {"imanip_cpu": [], "peract_reference": []}
+        rates = {name: [] for name in arms}
         for _ in range(rounds):
-            for name, step in (("imanip_cpu", ours), ("peract_reference", ref)):
+            for name, step in arms.items():
                 rates[name].append(steps_per_second(step, td, 0, seconds / rounds, windows=1)["median"])
         med = {k: sorted(r)[len(r) // 2] for k, r in rates.items()}
         out[f"b{b}"] = {"steps_per_s_median": med, "steps_per_s_windows": rates,
-                        "ratio_imanip_over_reference": round(med["imanip_cpu"] / med["peract_reference"], 3)}
+                        **{f"ratio_imanip_over_{k}": round(med["imanip_cpu"] / med[k], 3) for k in arms if k != "imanip_cpu"}}
     return out
 
 

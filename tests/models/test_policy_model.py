@@ -208,3 +208,17 @@ def test_offset_head_moves_the_decoded_position_inside_its_voxel():
     assert out["q", "offset"].shape == (2, 3, v, v, v)
     no_head = VoxelPolicyModule(VoxelPolicy(tiny_config(offset_head=False))).eval()
     assert ("q", "offset") not in no_head(make_batch(batch=2)).keys(include_nested=True)
+
+
+def test_per_voxel_stem_and_fusion_build_run_and_are_checked():
+    """The lean layout (one UNet level, 1^3 stem and fusion) changes those convolutions only."""
+    cfg = tiny_config(unet_channels=(8,), stem_kernel=1, fuse_kernel=1)
+    policy = VoxelPolicy(cfg)
+    assert policy.voxel_encoder.stem[0].kernel_size == (1, 1, 1) and policy.decoder.fuse[0].kernel_size == (1, 1, 1)
+    assert len(policy.voxel_encoder.down) == 0 and len(policy.voxel_encoder.up) == 0
+    _check_outputs(VoxelPolicyModule(policy)(make_batch(batch=2)), 2, cfg.voxel_size, cfg.head_hidden)
+    default = VoxelPolicy(tiny_config())
+    assert default.voxel_encoder.stem[0].kernel_size == (3, 3, 3) and default.decoder.fuse[0].kernel_size == (3, 3, 3)
+    for name, bad in (("stem_kernel", 2), ("fuse_kernel", 0)):
+        with pytest.raises(ValueError, match=f"{name} must be a positive odd int"):
+            tiny_config(**{name: bad}).validate()

@@ -56,6 +56,11 @@ class PolicyConfig:
     # voxel encoder (UNet): widths per level, and its output width at full resolution
     unet_channels: Tuple[int, ...] = (16, 32)
     voxel_feat_dim: int = 16
+    # kernels of the two full-resolution convolutions: the UNet's stem and the decoder's
+    # fusion of the upsampled tokens with the UNet's features (1: per voxel, as PerAct's stem;
+    # the full-resolution 3^3 convolutions are most of a CPU training step)
+    stem_kernel: int = 3
+    fuse_kernel: int = 3
     # normalisation after each 3x3x3 convolution (UNet and decoder fusion): "group" or
     # None (PerAct's). GroupNorm learned translation ~4x faster here (docs/results.md).
     conv_norm: Optional[str] = "group"
@@ -206,5 +211,9 @@ class PolicyConfig:
                 fail(f"{name} must be a positive int, got {value!r}")
         if not self.unet_channels:
             fail("unet_channels must name at least one level")
+        for name in ("stem_kernel", "fuse_kernel"):
+            value = getattr(self, name)
+            if int(value) != value or value < 1 or value % 2 == 0:
+                fail(f"{name} must be a positive odd int (1, 3, ...), got {value!r}")
         self.rotation_bins  # raises for a resolution that does not divide 360
         return self

@@ -16,7 +16,9 @@ from torch import Tensor, nn
 
 def _onednn_ready(x: Tensor) -> bool:
     # Under autocast the convolution must stay the op autocast casts (to bf16).
-    return (x.device.type == "cpu" and x.dtype == torch.float32 and torch.backends.mkldnn.is_available()
+    # Under torch.compile the plain op is traced instead: inductor lowers it to oneDNN itself.
+    return (not torch.compiler.is_compiling() and x.device.type == "cpu" and x.dtype == torch.float32
+            and torch.backends.mkldnn.is_available()
             and torch.backends.mkldnn.enabled and not torch.is_autocast_enabled("cpu"))
 
 

@@ -77,8 +77,11 @@ class ActionDecoder(nn.Module):
         conv_norm: Optional[str] = None,
         local_features: bool = False,
         language_dim: int = 0,
+        fuse_kernel: int = 3,
     ):
         super().__init__()
+        if fuse_kernel < 1 or fuse_kernel % 2 == 0:
+            raise ValueError(f"ActionDecoder: fuse_kernel must be a positive odd int, got {fuse_kernel!r}")
         self.voxel_size = voxel_size
         self.grid_patches = voxel_size // patch_size
         self.rotation_bins = rotation_bins
@@ -86,7 +89,7 @@ class ActionDecoder(nn.Module):
             nn.ConvTranspose3d(token_dim, up_dim, kernel_size=patch_size, stride=patch_size),
             nn.LeakyReLU(_SLOPE, inplace=True),
         )
-        self.fuse = conv3d_block(up_dim + skip_dim, dim, norm=conv_norm)
+        self.fuse = conv3d_block(up_dim + skip_dim, dim, kernel=fuse_kernel, norm=conv_norm)
         self.language_film = LanguageFiLM(language_dim, dim) if language_dim else None
         self.proprio_dim = int(proprio_dim)
         self.patch_size = patch_size

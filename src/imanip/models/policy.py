@@ -100,7 +100,8 @@ class VoxelPolicy(nn.Module):
         cfg = config.validate()
         self.config = cfg
         self.voxelizer = Voxelizer(cfg.scene_bounds, cfg.voxel_size)
-        self.voxel_encoder = VoxelUNet3D(NUM_VOXEL_CHANNELS, cfg.unet_channels, cfg.voxel_feat_dim, norm=cfg.conv_norm)
+        self.voxel_encoder = VoxelUNet3D(NUM_VOXEL_CHANNELS, cfg.unet_channels, cfg.voxel_feat_dim, norm=cfg.conv_norm,
+                                         stem_kernel=cfg.stem_kernel)
         self.language_encoder = language_encoder if language_encoder is not None else build_language_encoder(cfg)
         if cfg.encoder_film:
             # after the language encoder, whose width it needs (the order keeps the
@@ -142,6 +143,7 @@ class VoxelPolicy(nn.Module):
             conv_norm=cfg.conv_norm,
             local_features=cfg.local_features,
             language_dim=self.language_encoder.dim if cfg.language_film else 0,
+            fuse_kernel=cfg.fuse_kernel,
         )
         if cfg.channels_last:
             for conv_stack in (self.voxel_encoder, self.patchify, self.decoder):

@@ -70,7 +70,8 @@ class VoxelUNet3D(nn.Module):
 
     ``channels`` gives the width of each level, the first at full resolution and each
     further one at half the previous resolution; any V works (odd sizes included).
-    ``norm="group"`` puts a GroupNorm after every 3x3x3 convolution.
+    ``norm="group"`` puts a GroupNorm after every 3x3x3 convolution. ``stem_kernel`` is the
+    full-resolution stem's kernel (1: PerAct's per-voxel stem).
 
     With ``language_dim`` every level's features, on the way down and on the way up, are
     scaled and shifted by the pooled instruction (:class:`LanguageFiLM`, zero at the
@@ -81,14 +82,16 @@ class VoxelUNet3D(nn.Module):
     """
 
     def __init__(self, in_channels: int = 10, channels: Sequence[int] = (16, 32, 64), out_channels: int = 64,
-                 norm: Optional[str] = None, language_dim: int = 0):
+                 norm: Optional[str] = None, language_dim: int = 0, stem_kernel: int = 3):
         super().__init__()
         channels = [int(c) for c in channels]
         if not channels:
             raise ValueError("VoxelUNet3D: channels must name at least one level")
         self.in_channels = in_channels
         self.out_channels = out_channels
-        self.stem = conv3d_block(in_channels, channels[0], norm=norm)
+        if stem_kernel < 1 or stem_kernel % 2 == 0:
+            raise ValueError(f"VoxelUNet3D: stem_kernel must be a positive odd int, got {stem_kernel!r}")
+        self.stem = conv3d_block(in_channels, channels[0], kernel=stem_kernel, norm=norm)
         self.down = nn.ModuleList(
             nn.Sequential(conv3d_block(channels[i - 1], channels[i], stride=2, norm=norm),
                           conv3d_block(channels[i], channels[i], norm=norm))
