@@ -61,6 +61,8 @@ def test_quickstart_smoke_end_to_end(simulator, tmp_path):
     assert set(doc["stages"][1]["success"]) == {"open_drawer", "turn_tap", "slide_block"}
     assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
     assert (tmp_path / "run" / "imanip_heads_seed0" / "report.md").is_file()
+    kept = json.loads((tmp_path / "run" / "imanip_heads_seed0" / "config.json").read_text())
+    assert kept["train"]["steps"] == doc["config"]["steps"] and kept["policy"]["size"] == "cpu"
     assert (tmp_path / "run" / "imanip_heads_seed0" / "policies" / "stage_1.pt").is_file()
     # each episode's outcome is kept on its seed, and the closed loop is cached on disk
     slide = doc["stages"][1]["outcomes"]["slide_block"]

@@ -389,6 +389,11 @@ def _cmd_run(args) -> int:
             [f"stop_after_stage={args.stop_after_stage}"] if args.stop_after_stage is not None else []) + (
             [f"eval_cache={args.eval_cache}"] if args.eval_cache is not None else [])
         cfg = resolve_config(recipe, (args.set or []) + flags)
+        if args.print_config:
+            from .experiment_config import ExperimentConfig
+
+            print(json.dumps(ExperimentConfig.from_dict(cfg).tree(), indent=1))
+            return 0
     except (FileNotFoundError, ValueError) as exc:
         return _fail("run", exc)
     out = args.out or f"runs/{Path(args.recipe).stem}_{cfg.get('budget', 'cpu')}"
@@ -645,7 +650,10 @@ def build_parser() -> argparse.ArgumentParser:
                  "imanip run recipes/quickstart.py --set budget=smoke --set methods=imanip_heads,finetune")
     p.add_argument("recipe", help="a recipe file, e.g. recipes/quickstart.py")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a recipe setting (repeatable; default: the recipe's budget=cpu settings)")
+                   help="override a recipe setting (repeatable; default: the recipe's budget=cpu settings); "
+                        "dotted keys reach every field: train.ema_decay=0.999, policy.conv_norm=group")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the resolved configuration tree as JSON and exit (nothing runs)")
     p.add_argument("--out", default=None, help="experiment folder (default: runs/<recipe>_<budget>)")
     _resume_or_overwrite(p, "continue the runs found in --out",
                          "replace this experiment's earlier runs in --out (nothing else there is touched)")

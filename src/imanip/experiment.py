@@ -29,7 +29,6 @@ from .report.compare import compare_runs, comparison_table
 from .report.plots import write_plots
 from .report.tables import markdown_report, success_table
 from .suite import Suite
-from .training.trainer import TrainConfig
 
 
 def log(msg: str) -> None:
@@ -243,6 +242,13 @@ NOT_SETTINGS = frozenset({"methods", "seeds", "overwrite", "logger", "videos", "
                           "stop_after_stage"})
 
 
+def run_settings_of(cfg) -> dict:
+    """The keys a resumed run must agree on; the open sections only when they hold
+    something (runs started before they existed stay resumable)."""
+    return {k: v for k, v in cfg.to_dict().items()
+            if k not in NOT_SETTINGS and not (k in ("train", "policy_overrides") and not v)}
+
+
 def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool = False,
                    stop_after_stage: Optional[int] = None) -> list[dict]:
     """Run every method x seed of ``cfg`` (an :class:`ExperimentConfig` or its dict) on its
@@ -299,21 +305,19 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                     if main:
                         log(f"{run_dir}: already complete")
                     continue
-            train = TrainConfig(
-                steps=cfg.steps, batch_size=cfg.batch_size, lr=cfg.lr, warmup_steps=cfg.warmup_steps,
-                augment=cfg.augment, mirror=cfg.mirror, trans_sigma=cfg.trans_sigma, rot_sigma=cfg.rot_sigma,
-                seed=int(seed),
-            )
+            train = cfg.train_config(seed)
             lcfg = LearnerConfig(train=train, base_steps=cfg.base_steps, policy=cfg.policy, seed=int(seed),
                                  base_policy=cfg.base_policy, keyframe_share=cfg.keyframe_share,
-                                 arrival_radius=cfg.arrival_radius)
+                                 arrival_radius=cfg.arrival_radius, policy_overrides=dict(cfg.policy_overrides))
             log(f"{method.name} seed {seed} on {scenario.spec}: {list(scenario.skills)}")
             learner = ContinualLearner(
                 scenario, method, datasets, evaluate, run_dir,
                 lcfg, logger=make_logger(cfg.logger, run_dir, f"{method.name}_seed{seed}"), log=log,
-                settings={k: v for k, v in cfg.to_dict().items() if k not in NOT_SETTINGS},
+                settings=run_settings_of(cfg),
             )
             doc = learner.run(resume=resume, stop_after_stage=stop_after_stage)
+            if main:
+                atomic_write_json(run_dir / "config.json", cfg.tree())
             doc["config"] = cfg.to_dict()
             docs.append(doc)
             if not main:

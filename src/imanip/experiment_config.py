@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
+from . import config_tree
 from .continual.methods import PRESETS
 from .continual.plugins import freeze_groups
 from .continual.plugins.replay import POOLS
@@ -113,6 +114,11 @@ class ExperimentConfig:
     #: end every run once this stage is trained, evaluated and saved (a piece of a study;
     #: --resume continues it); None: run every stage
     stop_after_stage: Optional[int] = None
+    #: TrainConfig fields beyond the flat ones above (``train.ema_decay=0.999``;
+    #: imanip.config_tree)
+    train: dict = field(default_factory=dict)
+    #: PolicyConfig fields over the size's own (``policy.conv_norm=group``)
+    policy_overrides: dict = field(default_factory=dict)
     #: keys a recipe defines for itself
     extra: dict = field(default_factory=dict)
 
@@ -179,6 +185,46 @@ class ExperimentConfig:
         share = self.keyframe_share
         if share is not None and not (_finite(share) and 0 < share < 1):
             raise ValueError(f"keyframe_share must lie in (0, 1) (or unset), got {_shown(share)}")
+        # The open sections, each checked by its owner: any key there is one of its fields.
+        self.train, self.policy_overrides = dict(self.train or {}), dict(self.policy_overrides or {})
+        for section, values in (("train", self.train), ("policy", self.policy_overrides)):
+            for name in values:
+                config_tree.place(f"{section}.{name}")
+        config_tree.check_owner("train", self.train, lambda **kw: self.train_config(0))
+        config_tree.check_owner("policy", self.policy_overrides, lambda **kw: self.policy_config())
+
+    def train_config(self, seed: int):
+        """The stage training configuration of one run (seed ``seed``)."""
+        from .training.trainer import TrainConfig
+
+        return TrainConfig(steps=self.steps, batch_size=self.batch_size, lr=self.lr, warmup_steps=self.warmup_steps,
+                           augment=self.augment, mirror=self.mirror, trans_sigma=self.trans_sigma,
+                           rot_sigma=self.rot_sigma, seed=int(seed), **self.train)
+
+    def policy_config(self):
+        """The policy size with the overrides (the workspace and low_dim come from the demos)."""
+        return SIZES[self.policy](**self.policy_overrides).validate()
+
+    def tree(self) -> dict:
+        """The resolved configuration, section by section: every field of every part, as a
+        run uses it (``imanip run --print-config``; each run folder keeps it as config.json)."""
+        from .experiment import method_from
+
+        flat = self.to_dict()
+        out = {}
+        for section, names in config_tree.SECTIONS.items():
+            out[section] = {name: flat[key] for name, key in names.items()}
+        train = dataclasses.asdict(self.train_config(self.seeds[0]))
+        train.pop("seed")
+        out["train"] = train
+        policy = dataclasses.asdict(self.policy_config())
+        for name, source in config_tree.OWNED_ELSEWHERE["policy"].items():
+            policy[name] = f"from {source}"
+        out["policy"] = dict(size=self.policy, **policy)
+        out["method"]["resolved"] = {m: method_from(self, m).spec() for m in self.methods}
+        if self.extra:
+            out["extra"] = dict(self.extra)
+        return json_ready(out)
 
     @classmethod
     def field_types(cls) -> dict:
@@ -189,6 +235,7 @@ class ExperimentConfig:
     def from_dict(cls, data: dict) -> "ExperimentConfig":
         if isinstance(data, cls):
             return data
+        data = config_tree.unfold(data)
         types = cls.field_types()
         optional = {k for k, kind in types.items() if type(None) in typing.get_args(kind)}
         # An empty string leaves an option unset; a number is always a number, range-checked
@@ -222,6 +269,15 @@ class ExperimentConfig:
         if self.freeze is not None:
             out["freeze"] = self.freeze if "," not in self.freeze else tuple(self.freeze.split(","))
         return out
+
+
+def json_ready(value):
+    """Tuples as lists, recursively (a tree printed as JSON reads back equal)."""
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    return value
 
 
 def coerce(key: str, text: str, default):

@@ -2,7 +2,9 @@
 
 A recipe is a Python file with ``CONFIG`` (its defaults), ``BUDGETS`` (``smoke``, ``cpu``
 and ``paper`` presets that override CONFIG) and ``main(config, out, resume)``. Overrides
-are checked against the known keys and coerced to the type of the default.
+are checked against the known keys and coerced to the type of the default; dotted keys
+(``train.ema_decay``, ``policy.conv_norm``) reach the configuration tree's sections
+(:mod:`imanip.config_tree`).
 """
 
 from __future__ import annotations
@@ -10,7 +12,8 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
-from .experiment_config import ExperimentConfig, coerce
+from . import config_tree
+from .experiment_config import EXPERIMENT_KEYS, ExperimentConfig, coerce
 
 BUDGET_NAMES = ("smoke", "cpu", "paper")
 
@@ -52,8 +55,20 @@ def resolve_config(recipe, sets: list[str]) -> dict:
     for key, value in pairs:
         if key == "budget":
             continue
+        if "." in key:
+            where, name = config_tree.place(key)
+            if where == "flat":
+                cfg[name] = coerce(name, value, cfg.get(name, EXPERIMENT_KEYS.get(name)))
+            else:
+                kind = config_tree.owner_fields(key.split(".")[0])[name]
+                cfg[where] = dict(cfg.get(where) or {}, **{name: config_tree.coerce_field(key, value, kind)})
+            continue
         if key not in cfg:
-            raise ValueError(f"--set {key}: unknown key; allowed keys: {', '.join(sorted(cfg))}")
+            for section in config_tree.OPEN_SECTIONS:
+                if key in config_tree.owner_fields(section):
+                    raise ValueError(f"--set {key}: not an experiment key; it is set as {section}.{key}")
+            raise ValueError(f"--set {key}: unknown key; allowed keys: {', '.join(sorted(cfg))} "
+                             f"(and section.name for {sorted(config_tree.SECTIONS)}: --print-config shows them)")
         cfg[key] = coerce(key, value, cfg[key])
     # Checked now (names, ranges), not after the first stage has trained.
     ExperimentConfig.from_dict(cfg)

@@ -1,0 +1,164 @@
+"""The experiment's configuration as a tree of sections, reached by dotted keys.
+
+An experiment is set by flat keys (``steps=800``, ``policy=cpu``: what recipes and
+``--set`` have always used) and by dotted ones, ``section.name``, that reach every field
+of the parts it builds, as LeRobot's configs do::
+
+    imanip run recipes/quickstart.py --set train.ema_decay=0.999 --set policy.conv_norm=group
+
+The sections (:data:`SECTIONS`) name the experiment keys each one holds: ``train.steps`` is
+the experiment's ``steps``, ``policy.size`` its ``policy``. ``train.*`` also reaches every
+other :class:`~imanip.training.trainer.TrainConfig` field and ``policy.*`` every
+:class:`~imanip.models.config.PolicyConfig` field; each is checked by its owner (the
+dataclass's own checks) before any demo is recorded, and a wrong key is refused naming the
+allowed ones. Recipes may also give a section as a dict (``train={"ema_decay": 0.999}``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Any, Mapping
+
+#: section -> the experiment keys it holds, by their name inside the section
+SECTIONS: dict[str, dict[str, str]] = {
+    "data": {k: k for k in ("suite", "skills", "demos", "variations_per_scene", "variation_order", "recovery",
+                            "data_dir")},
+    "train": {k: k for k in ("steps", "batch_size", "lr", "warmup_steps", "augment", "mirror", "trans_sigma",
+                             "rot_sigma")},
+    "policy": {"size": "policy"},
+    "learner": {k: k for k in ("scenario", "base_steps", "base_policy", "keyframe_share", "arrival_radius",
+                               "stop_after_stage", "seeds")},
+    "method": {k: k for k in ("methods", "per_keyframe", "prompt_length", "extend_dim", "distill_weight",
+                              "memory_fraction", "selector", "pool", "skill_heads", "freeze", "contrast_weight",
+                              "contrast_samples")},
+    "eval": {k: k for k in ("episodes", "max_keyframes", "candidates", "videos", "eval_cache")},
+    "run": {k: k for k in ("budget", "logger", "overwrite")},
+}
+
+#: the experiment's field that holds a section's remaining fields, and their owner's name
+OPEN_SECTIONS = {"train": "train", "policy": "policy_overrides"}
+
+#: owner fields that the experiment sets itself, with the key that sets them
+OWNED_ELSEWHERE = {
+    "train": {"seed": "seeds (one run per seed)"},
+    "policy": {"scene_bounds": "the recorded demos' workspace", "proprio_dim": "the recorded demos' low_dim"},
+}
+
+
+def owner(section: str):
+    """The dataclass whose fields ``section.*`` reaches beyond the experiment's own keys."""
+    if section == "train":
+        from .training.trainer import TrainConfig
+
+        return TrainConfig
+    if section == "policy":
+        from .models.config import PolicyConfig
+
+        return PolicyConfig
+    return None
+
+
+def owner_fields(section: str) -> dict[str, Any]:
+    """Field name -> type of ``section``'s owner, without the fields set elsewhere."""
+    cls = owner(section)
+    if cls is None:
+        return {}
+    hints = typing.get_type_hints(cls)
+    skip = set(OWNED_ELSEWHERE.get(section, {})) | set(SECTIONS[section])
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls) if f.init and f.name not in skip}
+
+
+def allowed(section: str) -> list[str]:
+    return sorted(set(SECTIONS[section]) | set(owner_fields(section)))
+
+
+def place(key: str) -> tuple[str, str]:
+    """A dotted key -> (where it lives: a flat experiment key or an open section's field
+    name, the field). Raises naming the allowed keys."""
+    section, _, name = key.partition(".")
+    if section not in SECTIONS:
+        raise ValueError(f"--set {key}: unknown section {section!r}; the sections are {sorted(SECTIONS)}")
+    if not name or "." in name:
+        raise ValueError(f"--set {key}: expected {section}.NAME, one of {allowed(section)}")
+    if name in SECTIONS[section]:
+        return "flat", SECTIONS[section][name]
+    if name in OWNED_ELSEWHERE.get(section, {}):
+        raise ValueError(f"--set {key}: set by {OWNED_ELSEWHERE[section][name]}, not by a key")
+    if name in owner_fields(section):
+        return OPEN_SECTIONS[section], name
+    raise ValueError(f"--set {key}: unknown key; {section}.* takes {allowed(section)}")
+
+
+def coerce_field(key: str, text: str, kind) -> Any:
+    """``--set section.name=text`` as the owner field's type (``none`` for an optional one;
+    comma-separated values for a tuple)."""
+    args = typing.get_args(kind)
+    optional = type(None) in args
+    if optional and text.lower() in ("none", "null", ""):
+        return None
+    if optional:
+        kind = next(a for a in args if a is not type(None))
+    origin = typing.get_origin(kind) or kind
+    try:
+        if kind is bool:
+            if text.lower() in ("1", "true", "yes", "on"):
+                return True
+            if text.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if kind in (int, float, str):
+            return kind(text)
+        if origin in (tuple, list):
+            inner = [a for a in typing.get_args(kind) if a is not Ellipsis]
+            cast = inner[0] if inner and inner[0] in (int, float) else _number
+            return origin(cast(t.strip()) for t in text.split(",") if t.strip())
+        return _number(text)
+    except ValueError:
+        name = getattr(kind, "__name__", str(kind))
+        raise ValueError(f"--set {key}={text}: expected {name}{' or none' if optional else ''}") from None
+
+
+def _number(text: str):
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
+def unfold(data: Mapping) -> dict:
+    """Flat keys as they are; dotted keys and section dicts (``train={...}``, ``policy={...}``,
+    ``policy_overrides={...}``) moved to where they live, values already typed. The result is
+    what :class:`~imanip.experiment_config.ExperimentConfig` takes."""
+    out: dict = {}
+    opened: dict = {field: {} for field in OPEN_SECTIONS.values()}
+    by_field = {field: section for section, field in OPEN_SECTIONS.items()}
+    for key, value in data.items():
+        section = by_field.get(key, key)
+        if section in SECTIONS and isinstance(value, Mapping):
+            items = [(f"{section}.{k}", v) for k, v in value.items()]
+        elif "." in key:
+            items = [(key, value)]
+        else:
+            out[key] = value
+            continue
+        for dotted, v in items:
+            where, name = place(dotted)
+            if where == "flat":
+                out[name] = v
+            else:
+                opened[where][name] = v
+    out.update(opened)
+    return out
+
+
+def check_owner(section: str, values: Mapping, build) -> None:
+    """Let the owner check ``values`` (``build(**values)`` raises on a bad one); the error
+    names the section's key."""
+    try:
+        build(**values)
+    except (TypeError, ValueError) as exc:
+        keys = ", ".join(f"{section}.{k}" for k in values)
+        raise ValueError(f"{keys or section}: {exc}") from None
