@@ -63,12 +63,9 @@ def parse_value(text: str):
         return None
     if low in ("true", "false"):
         return low == "true"
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
+    from imanip.config_tree import parse_number
+
+    return parse_number(text)
 
 
 def policy_overrides(pairs) -> dict:

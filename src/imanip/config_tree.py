@@ -111,15 +111,16 @@ def coerce_field(key: str, text: str, kind) -> Any:
             return kind(text)
         if origin in (tuple, list):
             inner = [a for a in typing.get_args(kind) if a is not Ellipsis]
-            cast = inner[0] if inner and inner[0] in (int, float) else _number
+            cast = inner[0] if inner and inner[0] in (int, float) else parse_number
             return origin(cast(t.strip()) for t in text.split(",") if t.strip())
-        return _number(text)
+        return parse_number(text)
     except ValueError:
         name = getattr(kind, "__name__", str(kind))
         raise ValueError(f"--set {key}={text}: expected {name}{' or none' if optional else ''}") from None
 
 
-def _number(text: str):
+def parse_number(text: str):
+    """An int, else a float, else the text itself."""
     for cast in (int, float):
         try:
             return cast(text)
