@@ -3,6 +3,7 @@ one word per meaning (old spellings still work, with a note), --json where resul
 
 import argparse
 import json
+import re
 
 import pytest
 
@@ -147,3 +148,23 @@ def test_train_names_the_model_size_policy_as_the_experiments_do(capsys, tmp_pat
     assert parser.parse_args(["train", "--data", "d", "--out", "o", "--config", "paper"]).policy == "paper"
     assert "--config is deprecated, use --policy" in capsys.readouterr().err
     assert parser.parse_args(["train", "--data", "d", "--out", "o"]).policy == "cpu"
+
+
+def test_train_reaches_any_training_or_policy_field_by_the_trees_names(tmp_path, capsys):
+    from imanip.training.checkpoint import load_policy
+    from synthetic_data import synthetic_dataset
+
+    synthetic_dataset(n=4, seed=0, skill="s0").save(tmp_path / "s0")
+    assert main(["train", "--data", str(tmp_path / "s0"), "--out", str(tmp_path / "run"), "--steps", "2",
+                 "--warmup-steps", "0", "--set", "train.ema_decay=0.5", "--set", "policy.conv_norm=none",
+                 "--set", "policy.language_film=true"]) == 0
+    module, _ = load_policy(tmp_path / "run" / "policy.pt")
+    assert module.policy.config.conv_norm is None and module.policy.config.language_film
+    capsys.readouterr()
+    for setting, message in (("train.steps=3", "use --steps"), ("policy.size=paper", "use --policy"),
+                             ("train.nope=1", r"unknown key; train\.\* takes"), ("lr=1", "expected train.NAME"),
+                             ("train.ema_decay=2", "ema_decay must lie in")):
+        assert main(["train", "--data", str(tmp_path / "s0"), "--out", str(tmp_path / f"bad{len(setting)}"),
+                     "--steps", "1", "--set", setting]) == 1
+        assert re.search(message, capsys.readouterr().err), setting
+        assert not (tmp_path / f"bad{len(setting)}").exists()  # refused before anything was written

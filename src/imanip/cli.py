@@ -259,11 +259,18 @@ def _cmd_train(args) -> int:
         print(f"imanip train: warning: --warmup-steps {args.warmup_steps} >= --steps {args.steps}: the learning "
               "rate never leaves its warm-up ramp", file=sys.stderr)
     try:
+        from .config_tree import stage_options
+
+        flags = {"train": {"steps": "--steps", "batch_size": "--batch-size", "lr": "--lr", "augment": "--no-augment", "seed": "--seed",
+                           "warmup_steps": "--warmup-steps", "grad_clip": "--grad-clip"},
+                 "policy": {"size": "--policy"}}
+        train_options, policy_options = stage_options(args.set or [], flags, "imanip train")
         result = train_policy(
             data=args.data, out=args.out, config=args.policy, steps=args.steps, batch_size=args.batch_size,
             lr=args.lr, seed=args.seed, resume=args.resume, augment=not args.no_augment,
             balance=args.balance, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
             overwrite=args.overwrite, keyframe_share=args.keyframe_share, arrival_radius=args.arrival_radius,
+            train_options=train_options, policy_options=policy_options,
         )
     except (FileNotFoundError, ValueError) as exc:
         return _fail("train", exc)
@@ -609,6 +616,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "drawn; the cpu budgets use 0.03)")
     _resume_or_overwrite(p, "continue from OUT/trainer.pt", "replace an earlier `imanip train` in --out")
     _json_option(p, "print one JSON object (the output is one either way)")
+    p.add_argument("--set", action="append", metavar="SECTION.NAME=VALUE",
+                   help="any other training or policy field, as imanip run's tree names it: "
+                        "train.ema_decay=0.999, policy.language_film=true (repeatable; default: the cpu "
+                        "size's and TrainConfig's own values)")
     p.set_defaults(func=_cmd_train)
 
     p = _command(sub, "eval", "roll a policy checkpoint out in the simulator",

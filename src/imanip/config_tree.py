@@ -163,3 +163,27 @@ def check_owner(section: str, values: Mapping, build) -> None:
     except (TypeError, ValueError) as exc:
         keys = ", ".join(f"{section}.{k}" for k in values)
         raise ValueError(f"{keys or section}: {exc}") from None
+
+
+def stage_options(pairs, flags: Mapping[str, str], command: str) -> tuple[dict, dict]:
+    """``--set train.X=V`` / ``--set policy.X=V`` of a single-stage command (``imanip train``)
+    -> (TrainConfig options, PolicyConfig options), typed by their fields. ``flags`` maps the
+    fields the command has flags for to those flags: such a field is refused naming its flag."""
+    opened = {"train": {}, "policy": {}}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip()
+        section, _, name = key.partition(".")
+        if not sep or section not in opened or not name:
+            raise ValueError(f"{command}: --set {pair!r}: expected train.NAME=VALUE or policy.NAME=VALUE")
+        if name in flags.get(section, {}):
+            raise ValueError(f"{command}: --set {key}: use {flags[section][name]}")
+        if name in OWNED_ELSEWHERE.get(section, {}):
+            raise ValueError(f"{command}: --set {key}: set by {OWNED_ELSEWHERE[section][name]}, not by a key")
+        hints = typing.get_type_hints(owner(section))
+        names = {f.name for f in dataclasses.fields(owner(section)) if f.init}
+        names -= set(OWNED_ELSEWHERE.get(section, {})) | set(flags.get(section, {}))
+        if name not in names:
+            raise ValueError(f"{command}: --set {key}: unknown key; {section}.* takes {sorted(names)}")
+        opened[section][name] = coerce_field(key, text.strip(), hints[name])
+    return opened["train"], opened["policy"]

@@ -40,9 +40,18 @@ TRAIN_OUTPUTS = ("policy.pt", "policy.json", "trainer.pt", "trainer.json", "trai
 
 def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, seed=0, resume=False, augment=True,
                  balance="keyframe", warmup_steps=100, grad_clip=1.0, overwrite=False, keyframe_share=None,
-                 arrival_radius=None) -> dict:
+                 arrival_radius=None, train_options=None, policy_options=None) -> dict:
     """One stage on recorded skills. ``keyframe_share`` and ``arrival_radius`` are the batch
-    sampler's (:class:`~imanip.data.sampling.KeyframeSampler`), as the budgets set them."""
+    sampler's (:class:`~imanip.data.sampling.KeyframeSampler`), as the budgets set them;
+    ``train_options`` and ``policy_options`` any other TrainConfig and PolicyConfig fields
+    (the configuration tree's ``train.*`` and ``policy.*``)."""
+    train_options, policy_options = dict(train_options or {}), dict(policy_options or {})
+    # Both configurations checked before anything is read or written.
+    cfg = TrainConfig(**dict(dict(steps=steps, batch_size=batch_size, lr=lr, seed=seed, augment=augment,
+                                  warmup_steps=warmup_steps, grad_clip=grad_clip or None), **train_options))
+    if config not in factory.SIZES:
+        raise ValueError(f"policy config must be one of {sorted(factory.SIZES)}, got {config!r}")
+    factory.SIZES[config](**policy_options).validate()
     from torchrl.record.loggers.csv import CSVLogger
 
     dist_utils.init_from_env()  # under torchrun: data-parallel, rank 0 writes
@@ -57,10 +66,8 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
             raise FileNotFoundError(f"{out}: no trainer.pt to resume")
         claim_output(out, TRAIN_OUTPUTS, overwrite=overwrite, command="imanip train", resumable=resume)
     dist_utils.barrier()
-    module = make_policy(config, bounds, seed, datasets=datasets)
+    module = make_policy(config, bounds, seed, datasets=datasets, **policy_options)
     skills = list(dict.fromkeys(d.skill for d in datasets))
-    cfg = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, seed=seed, augment=augment, warmup_steps=warmup_steps,
-                      grad_clip=grad_clip or None)
     trainer = StageTrainer(
         module, [KeyframeActionLoss(module)], KeyframeBatches.from_datasets(datasets, seed=seed, balance=balance, keyframe_share=keyframe_share,
                                                                    arrival_radius=arrival_radius), cfg,
