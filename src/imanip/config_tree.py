@@ -30,7 +30,7 @@ SECTIONS: dict[str, dict[str, str]] = {
     "learner": {k: k for k in ("scenario", "base_steps", "base_policy", "keyframe_share", "arrival_radius",
                                "stop_after_stage", "seeds")},
     "method": {k: k for k in ("methods", "per_keyframe", "prompt_length", "extend_dim", "distill_weight",
-                              "memory_fraction", "selector", "pool", "skill_heads", "freeze", "contrast_weight",
+                              "memory_fraction", "selector", "pool", "skill_heads", "head_parts", "freeze", "contrast_weight",
                               "contrast_samples")},
     "eval": {k: k for k in ("episodes", "max_keyframes", "candidates", "videos", "eval_cache")},
     "run": {k: k for k in ("budget", "logger", "overwrite")},

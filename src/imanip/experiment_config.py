@@ -24,6 +24,7 @@ from typing import Optional
 from . import config_tree
 from .continual.methods import PRESETS
 from .continual.plugins import freeze_groups
+from .continual.plugins.heads import HEAD_PARTS
 from .continual.plugins.replay import POOLS
 from .data.choices import VARIATION_ORDERS
 from .data.selectors import SELECTORS
@@ -95,6 +96,8 @@ class ExperimentConfig:
     pool: Optional[str] = None
     #: a decoder of its own for each new skill, chosen by the instruction (plugins/heads.py)
     skill_heads: Optional[bool] = None
+    #: what each new skill's head copies: "decoder" or "encoder+decoder" (plugins/heads.py)
+    head_parts: Optional[str] = None
     freeze: Optional[str] = None
     #: the instruction contrast's weight and contrasted samples per batch
     #: (imanip.objectives.instruction_contrast; a weight switches it on for any method)
@@ -145,6 +148,8 @@ class ExperimentConfig:
             raise ValueError(f"scenario {self.scenario!r}: expected the form Bn-kNm (e.g. B5-5N1)")
         if self.selector not in (None, "none") and self.selector not in SELECTORS:
             raise ValueError(f"selector {self.selector!r}: choose one of {sorted(SELECTORS)} or none")
+        if self.head_parts is not None and self.head_parts not in HEAD_PARTS:
+            raise ValueError(f"head_parts {self.head_parts!r}: choose one of {sorted(HEAD_PARTS)}")
         if self.pool is not None and self.pool not in POOLS:
             raise ValueError(f"pool {self.pool!r}: choose one of {POOLS}")
         if self.variation_order not in VARIATION_ORDERS:
@@ -263,7 +268,7 @@ class ExperimentConfig:
         """The method options that were set, as ``Method.configure`` takes them."""
         out = {}
         for key in ("per_keyframe", "prompt_length", "extend_dim", "distill_weight", "memory_fraction", "selector",
-                    "pool", "skill_heads", "contrast_weight", "contrast_samples"):
+                    "pool", "skill_heads", "head_parts", "contrast_weight", "contrast_samples"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
         if self.freeze is not None:

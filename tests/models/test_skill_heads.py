@@ -73,3 +73,32 @@ def test_heads_have_their_groups_replay_into_a_loadable_model_and_bad_requests_a
         a.add_heads({"other": ["push the red button"]})
     with pytest.raises(ValueError, match="no instructions"):
         a.add_heads({"empty": []})
+
+
+def test_encoder_heads_are_exact_at_growth_touch_only_their_rows_and_replay():
+    torch.manual_seed(2)
+    module = VoxelPolicyModule(VoxelPolicy(tiny_config())).eval()
+    td = make_batch(batch=4)
+    ref = _outputs(module, td)
+    module.policy.add_heads(NEW, parts=("decoder", "encoder"))
+    after = _outputs(module, td)
+    for k in HEADS:
+        assert torch.equal(ref[k], after[k]), k
+    groups = module.policy.parameter_groups()
+    assert {n.split(".")[0] for n, _ in groups["heads"]} == {"heads", "encoder_heads"}
+    # the skill's own UNet moves its row only, and the shared encoder keeps every other row
+    with torch.no_grad():
+        for p in module.policy.encoder_heads["push"]["voxel_encoder"].parameters():
+            p.add_(0.05)
+    moved = _outputs(module, td)
+    for k in HEADS:
+        assert [torch.equal(ref[k][i], moved[k][i]) for i in range(4)] == [True, True, False, True], k
+    for i in range(4):
+        alone = _outputs(module, td[i:i + 1])
+        torch.testing.assert_close(moved[("q", "trans")][i:i + 1], alone[("q", "trans")], rtol=1e-5, atol=1e-5)
+    rebuilt = VoxelPolicy(tiny_config())
+    rebuilt.replay_growth(module.policy.growth_log)
+    rebuilt.load_state_dict(module.policy.state_dict())
+    assert set(rebuilt.encoder_heads) == {"push"}
+    with pytest.raises(ValueError, match="parts must be"):
+        rebuilt.add_heads({"stack": ["stack blocks"]}, parts=("encoder",))

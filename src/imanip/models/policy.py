@@ -150,6 +150,8 @@ class VoxelPolicy(nn.Module):
                 conv_stack.to(memory_format=torch.channels_last_3d)
         #: per-skill decoders (add_heads); ``_routes`` maps an instruction to its head
         self.heads = nn.ModuleDict()
+        #: per-skill copies of the voxel UNet and patch embedding (add_heads with "encoder")
+        self.encoder_heads = nn.ModuleDict()
         self._routes: Dict[str, str] = {}
         self._growth: List[dict] = []
 
@@ -175,10 +177,16 @@ class VoxelPolicy(nn.Module):
         self._growth.append({"op": "extend", "d_new": d_new})
         return new
 
-    def add_heads(self, instructions: Mapping[str, Sequence[str]]) -> List[nn.Parameter]:
+    def add_heads(self, instructions: Mapping[str, Sequence[str]], parts: Sequence[str] = ("decoder",)) -> List[nn.Parameter]:
         """A decoder per skill of ``{skill: its instructions}``, a copy of the shared decoder
         (so outputs stay identical), read by the samples whose instruction is one of the
-        skill's. An instruction no head claims goes to the shared decoder."""
+        skill's. An instruction no head claims goes to the shared decoder. With ``"encoder"``
+        in ``parts`` the skill also gets copies of the voxel UNet and the patch embedding, so
+        its own features can adapt while the shared ones, and every other skill's outputs,
+        stay as they were."""
+        parts = tuple(dict.fromkeys(str(p) for p in parts))
+        if "decoder" not in parts or not set(parts) <= {"decoder", "encoder"}:
+            raise ValueError(f"add_heads: parts must be ('decoder',) or ('decoder', 'encoder'), got {parts}")
         table = {str(k): [str(t) for t in v] for k, v in dict(instructions).items()}
         known = [k for k in table if k in self.heads]
         if known:
@@ -195,7 +203,14 @@ class VoxelPolicy(nn.Module):
             self.heads[skill] = copy.deepcopy(self.decoder)
             self._routes.update({t: skill for t in texts})
             new += list(self.heads[skill].parameters())
-        self._growth.append({"op": "add_heads", "instructions": table})
+            if "encoder" in parts:
+                self.encoder_heads[skill] = nn.ModuleDict(
+                    {"voxel_encoder": copy.deepcopy(self.voxel_encoder), "patchify": copy.deepcopy(self.patchify)})
+                new += list(self.encoder_heads[skill].parameters())
+        event = {"op": "add_heads", "instructions": table}
+        if parts != ("decoder",):  # growth logs of decoder heads read as they always did
+            event["parts"] = list(parts)
+        self._growth.append(event)
         return new
 
     def replay_growth(self, log: Iterable[dict]) -> None:
@@ -206,7 +221,7 @@ class VoxelPolicy(nn.Module):
             elif event.get("op") == "extend":
                 self.extend(event["d_new"])
             elif event.get("op") == "add_heads":
-                self.add_heads(event["instructions"])
+                self.add_heads(event["instructions"], event.get("parts", ("decoder",)))
             else:
                 raise ValueError(f"replay_growth: unknown event {event!r}")
 
@@ -231,7 +246,8 @@ class VoxelPolicy(nn.Module):
         ``perceiver_extensions``: the W_Q/W_K columns of the latest ``extend``.
         ``prompts``: prompts and gates of the skills of the latest ``add_prompts``;
         ``prompts_old``: those of earlier calls. ``decoder``: the shared action decoder.
-        ``heads``: the decoders of the latest ``add_heads``; ``heads_old``: earlier ones.
+        ``heads``: the decoders (and encoder copies) of the latest ``add_heads``;
+        ``heads_old``: earlier ones.
         """
         groups: Dict[str, List[Tuple[str, nn.Parameter]]] = {g: [] for g in PARAMETER_GROUPS}
         latest_prompts = set((self._latest("add_prompts") or {}).get("skills", []))
@@ -244,7 +260,7 @@ class VoxelPolicy(nn.Module):
                 group = "encoder"
             elif root == "decoder":
                 group = "decoder"
-            elif root == "heads":
+            elif root in ("heads", "encoder_heads"):
                 group = "heads" if name.split(".", 2)[1] in latest_heads else "heads_old"
             elif name.startswith(("perceiver.prompts.", "perceiver.prompt_gates.")):
                 skill = name.split(".", 2)[2]
@@ -301,8 +317,7 @@ class VoxelPolicy(nn.Module):
         with self._autocast(grid.device):
             pooled = (pooled_language(lang, lang_pad)
                       if self.config.language_film or self.config.encoder_film else None)
-            feats = self.voxel_encoder(grid, pooled if self.config.encoder_film else None)
-            tokens = self.patchify(feats)
+            feats, tokens = self._encode(texts, grid, pooled if self.config.encoder_film else None)
             proprio = self.proprio_encoder(low_dim)
             language = pooled if self.config.language_film else None
             out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio, pooled=language)
@@ -312,6 +327,28 @@ class VoxelPolicy(nn.Module):
     def route(self, texts: Sequence[str]) -> List[str]:
         """Per instruction, the head that decodes it ("" for the shared decoder)."""
         return [self._routes.get(t, "") for t in texts]
+
+    def _encode(self, texts, grid: Tensor, language: Optional[Tensor]) -> Tuple[Tensor, Tensor]:
+        """(full-resolution features, patch tokens), each row through its skill's encoder copy
+        or the shared one."""
+        if not len(self.encoder_heads):
+            feats = self.voxel_encoder(grid, language)
+            return feats, self.patchify(feats)
+        names = [n if n in self.encoder_heads else "" for n in self.route(texts)]
+        out = None
+        # As in _decode: a mixed batch runs every encoder involved on all rows and keeps each
+        # one's own rows, so that old rows stay bit-identical to the batch they ran in before.
+        for n in sorted(set(names)):
+            enc, patchify = ((self.encoder_heads[n]["voxel_encoder"], self.encoder_heads[n]["patchify"]) if n
+                             else (self.voxel_encoder, self.patchify))
+            feats = enc(grid, language)
+            part = (feats, patchify(feats))
+            if out is None:
+                out = part
+                continue
+            rows = torch.tensor([m == n for m in names], device=grid.device)
+            out = tuple(torch.where(rows.reshape(-1, *([1] * (v.dim() - 1))), v, o) for v, o in zip(part, out))
+        return out
 
     def _decode(self, texts, tokens, feats, low_dim, target_index, language) -> Dict[str, Tensor]:
         if not len(self.heads):

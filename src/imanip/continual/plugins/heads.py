@@ -37,23 +37,32 @@ def skill_instructions(skill: str, dataset=None) -> list[str]:
     return sorted(texts)
 
 
+#: head_parts -> VoxelPolicy.add_heads's parts
+HEAD_PARTS = {"decoder": ("decoder",), "encoder+decoder": ("decoder", "encoder")}
+
+
 @dataclass
 class SkillHeads(Plugin):
     kind: ClassVar[str] = "heads"
     main_option: ClassVar[str] = "skill_heads"
 
     skill_heads: bool = True
+    #: what each new skill gets a copy of: "decoder", or "encoder+decoder" (the voxel UNet
+    #: and patch embedding too, so its features can adapt; the PerceiverIO stays shared)
+    head_parts: str = "decoder"
 
     def __post_init__(self):
         if not isinstance(self.skill_heads, bool):
             raise ValueError(f"heads: skill_heads must be true or false, got {self.skill_heads!r}")
+        if self.head_parts not in HEAD_PARTS:
+            raise ValueError(f"heads: head_parts must be one of {sorted(HEAD_PARTS)}, got {self.head_parts!r}")
 
     def grow(self, ctx: StageContext) -> None:
         if ctx.stage.index == 0:
             return
         table = {s: skill_instructions(s, ctx.datasets.get(s)) for s in ctx.stage.new}
-        ctx.module.policy.add_heads(table)
-        ctx.log(f"heads: a decoder of their own for {list(table)} "
+        ctx.module.policy.add_heads(table, HEAD_PARTS[self.head_parts])
+        ctx.log(f"heads: a {self.head_parts} of their own for {list(table)} "
                 f"({sum(len(v) for v in table.values())} instructions)")
 
     def freeze_parameters(self, ctx: StageContext) -> None:
