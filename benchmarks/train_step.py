@@ -5,6 +5,7 @@
     python benchmarks/train_step.py --no-paper
     python benchmarks/train_step.py --reference  # the cpu policy against a PerAct-shaped
                                                  # network of the same size, one run, ratios
+    python benchmarks/train_step.py --layouts    # cheaper layouts of the cpu size, ratios
 
 One step = voxelise a 16k-point cloud per sample (one 128x128 camera), forward,
 the four cross-entropy losses, backward, Adam. ``paper`` runs in a child process under
@@ -167,6 +168,7 @@ def bench_groupnorm(seconds: float) -> dict:
 
 
 def make_reference_trainer(cfg: PolicyConfig, attention: str = "peract"):
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # the reference sits beside this script
     from peract_reference import PerActReference, reference_loss
 
     net = PerActReference(cfg, attention=attention).train()
@@ -213,6 +215,39 @@ def bench_reference(seconds: float, rounds: int = 5) -> dict:
         out[f"b{b}"] = {"steps_per_s_median": med, "steps_per_s_windows": rates,
                         **{f"ratio_imanip_over_{k}": round(med["imanip_cpu"] / med[k], 3) for k in arms if k != "imanip_cpu"}}
     return out
+
+
+#: cheaper layouts of the cpu size at the recipe's settings: the full-resolution 3^3
+#: convolutions (UNet levels, stem, decoder fusion) are most of a step (torch.profiler)
+LAYOUTS = {
+    "recipe": {},
+    "one_unet_level": dict(unet_channels=(16,)),
+    "one_level_fuse1": dict(unet_channels=(16,), fuse_kernel=1),
+    "one_level_fuse1_stem1": dict(unet_channels=(16,), fuse_kernel=1, stem_kernel=1),
+}
+
+
+def bench_layouts(seconds: float, rounds: int = 4) -> dict:
+    """Steps/s at batch 4 of each layout in :data:`LAYOUTS`, windows alternated."""
+    arms, params = {}, {}
+    for name, over in LAYOUTS.items():
+        torch.manual_seed(0)
+        cfg = PolicyConfig.cpu(**RECIPE, **over)
+        policy = VoxelPolicy(cfg).train()
+        params[name] = sum(p.numel() for p in policy.parameters())
+        arms[name] = (make_trainer(policy)[0], synthetic_batch(cfg, 4))
+    for step, td in arms.values():
+        for _ in range(2):
+            step(td)
+    rates = {name: [] for name in arms}
+    for _ in range(rounds):
+        for name, (step, td) in arms.items():
+            rates[name].append(steps_per_second(step, td, 0, seconds / rounds, windows=1)["median"])
+    med = {k: sorted(r)[len(r) // 2] for k, r in rates.items()}
+    return {"batch": 4, "layouts": {k: {kk: list(vv) if isinstance(vv, tuple) else vv for kk, vv in v.items()}
+                                    for k, v in LAYOUTS.items()},
+            "params": params, "steps_per_s_median": med, "steps_per_s_windows": rates,
+            "ratio_over_recipe": {k: round(v / med["recipe"], 3) for k, v in med.items()}}
 
 
 def bench_voxelizer() -> dict:
@@ -282,6 +317,8 @@ def main(argv=None) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--reference", action="store_true",
                         help="only the cpu policy against the PerAct-shaped reference, both batch sizes")
+    parser.add_argument("--layouts", action="store_true",
+                        help="only the cpu size's cheaper layouts (LAYOUTS) against the recipe's, batch 4")
     parser.add_argument("--paper-child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.threads:
@@ -290,6 +327,11 @@ def main(argv=None) -> None:
         paper_child()
         return
     result = {"torch": torch.__version__, "threads": torch.get_num_threads(), "load_avg_1m_start": os.getloadavg()[0]}
+    if args.layouts:
+        result["layouts"] = bench_layouts(args.seconds)
+        result["load_avg_1m_end"] = os.getloadavg()[0]
+        print(json.dumps(result))
+        return
     if args.reference:
         result["reference"] = bench_reference(args.seconds)
         result["load_avg_1m_end"] = os.getloadavg()[0]
