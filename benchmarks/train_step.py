@@ -6,6 +6,7 @@
     python benchmarks/train_step.py --reference  # the cpu policy against a PerAct-shaped
                                                  # network of the same size, one run, ratios
     python benchmarks/train_step.py --layouts    # cheaper layouts of the cpu size, ratios
+    python benchmarks/train_step.py --compile    # eager against torch.compile (inductor)
 
 One step = voxelise a 16k-point cloud per sample (one 128x128 camera), forward,
 the four cross-entropy losses, backward, Adam. ``paper`` runs in a child process under
@@ -250,6 +251,28 @@ def bench_layouts(seconds: float, rounds: int = 4) -> dict:
             "ratio_over_recipe": {k: round(v / med["recipe"], 3) for k, v in med.items()}}
 
 
+def bench_compile(seconds: float) -> dict:
+    """The recipe's step at batch 4 eager and with torch.compile (inductor) on the voxel UNet,
+    patch embedding, PerceiverIO and decoder; the compiled arm's first step holds its compile."""
+    out = {}
+    for name in ("eager", "compiled"):
+        torch.manual_seed(0)
+        cfg = PolicyConfig.cpu(**RECIPE)
+        policy = VoxelPolicy(cfg).train()
+        if name == "compiled":
+            for part in ("voxel_encoder", "patchify", "perceiver", "decoder"):
+                getattr(policy, part).compile(dynamic=False)
+        step, _ = make_trainer(policy)
+        td = synthetic_batch(cfg, 4)
+        start = time.perf_counter()
+        step(td)
+        first = time.perf_counter() - start
+        out[name] = {"first_step_s": round(first, 2), "steps_per_s": steps_per_second(step, td, 2, seconds)}
+    out["ratio_compiled_over_eager"] = round(out["compiled"]["steps_per_s"]["median"]
+                                             / out["eager"]["steps_per_s"]["median"], 3)
+    return out
+
+
 def bench_voxelizer() -> dict:
     out = {}
     for v in (32, 100):
@@ -317,6 +340,8 @@ def main(argv=None) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--reference", action="store_true",
                         help="only the cpu policy against the PerAct-shaped reference, both batch sizes")
+    parser.add_argument("--compile", action="store_true",
+                        help="only the recipe's step eager against torch.compile's, batch 4 (compiles for minutes)")
     parser.add_argument("--layouts", action="store_true",
                         help="only the cpu size's cheaper layouts (LAYOUTS) against the recipe's, batch 4")
     parser.add_argument("--paper-child", action="store_true", help=argparse.SUPPRESS)
@@ -327,6 +352,11 @@ def main(argv=None) -> None:
         paper_child()
         return
     result = {"torch": torch.__version__, "threads": torch.get_num_threads(), "load_avg_1m_start": os.getloadavg()[0]}
+    if args.compile:
+        result["compile"] = bench_compile(args.seconds)
+        result["load_avg_1m_end"] = os.getloadavg()[0]
+        print(json.dumps(result))
+        return
     if args.layouts:
         result["layouts"] = bench_layouts(args.seconds)
         result["load_avg_1m_end"] = os.getloadavg()[0]

@@ -38,7 +38,7 @@ def test_scenarios_and_impossible_specs():
         Scenario.parse("5-5", ["a"])
 
 
-@pytest.mark.parametrize("method", ["imanip", "finetune"] + [pytest.param(m, marks=pytest.mark.slow) for m in ("tib", "ewc", "lwf", "joint", "er")])
+@pytest.mark.parametrize("method", ["imanip", "finetune"] + [pytest.param(m, marks=pytest.mark.slow) for m in ("tib", "ewc", "lwf", "joint", "er", "heads", "imanip_heads")])
 def test_two_stage_run_end_to_end(datasets, tmp_path, method):
     scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
     learner = ContinualLearner(scenario, preset(method), datasets, offline_evaluator(datasets), tmp_path, _config(3),
@@ -49,11 +49,11 @@ def test_two_stage_run_end_to_end(datasets, tmp_path, method):
     assert all(0 <= v <= 1 for st in doc["stages"] for v in st["success"].values())
     assert json.loads((tmp_path / "results.json").read_text())["metrics"]["all"][1] is not None
     mem = doc["stages"][0]["memory"]
-    if method in ("imanip", "tib", "er"):
+    if method in ("imanip", "imanip_heads", "tib", "er"):
         assert mem == {"s0": 2 * 4}  # two exemplars per keyframe index, four indices
     else:
         assert mem == {}
-    if method == "imanip":
+    if method in ("imanip", "imanip_heads", "heads"):
         assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
     # every stage's policy is kept, data-only with its sidecar; the last is the final one
     from imanip.training.checkpoint import load_policy

@@ -143,6 +143,15 @@ def imanip_heads() -> Method:
     return Method("imanip_heads", imanip_method().plugins + (SkillHeads(),))
 
 
+def heads() -> Method:
+    """iManip's growth and freezing with a decoder per new skill, without replay or distillation
+    (beyond the paper): under per-skill heads neither reaches a parameter that moves an old
+    skill's argmax, so both only cost the new skill (half of each batch, a teacher's forward
+    pass). Measured on B2-1N1: the old skills as with imanip_heads, steps 2.4x faster
+    (docs/lab/2026-12-20-what-the-new-skill-needs.md)."""
+    return Method("heads", (Prompts(16), Extension(8), Freeze("encoder+perceiver"), SkillHeads()))
+
+
 def r1() -> Method:
     return Method("r1")
 
@@ -157,7 +166,7 @@ def r3() -> Method:
 
 PRESETS = {
     "finetune": finetune, "joint": joint, "er": er, "tib": tib, "ewc": ewc, "lwf": lwf,
-    "imanip": imanip_method, "imanip_heads": imanip_heads, "r1": r1, "r2": r2, "r3": r3,
+    "imanip": imanip_method, "imanip_heads": imanip_heads, "heads": heads, "r1": r1, "r2": r2, "r3": r3,
 }
 
 
