@@ -100,5 +100,23 @@ def test_encoder_heads_are_exact_at_growth_touch_only_their_rows_and_replay():
     rebuilt.replay_growth(module.policy.growth_log)
     rebuilt.load_state_dict(module.policy.state_dict())
     assert set(rebuilt.encoder_heads) == {"push"}
-    with pytest.raises(ValueError, match="parts must be"):
+    with pytest.raises(ValueError, match="parts must include .decoder."):
         rebuilt.add_heads({"stack": ["stack blocks"]}, parts=("encoder",))
+
+
+def test_a_language_head_learns_words_for_its_skill_alone():
+    torch.manual_seed(3)
+    module = VoxelPolicyModule(VoxelPolicy(tiny_config())).eval()
+    td = make_batch(batch=4)
+    ref = _outputs(module, td)
+    module.policy.add_heads(NEW, parts=("decoder", "language"))
+    after = _outputs(module, td)
+    for k in HEADS:
+        assert torch.equal(ref[k], after[k]), k
+    assert "voxel_encoder" not in module.policy.encoder_heads["push"]
+    with torch.no_grad():
+        for p in module.policy.encoder_heads["push"]["language_encoder"].parameters():
+            p.add_(0.2)
+    moved = _outputs(module, td)
+    for k in HEADS:
+        assert [torch.equal(ref[k][i], moved[k][i]) for i in range(4)] == [True, True, False, True], k

@@ -52,6 +52,8 @@ from .proprio_encoder import ProprioEncoder, ProprioStandardizer
 from .voxel_encoder import VoxelUNet3D
 from .voxelizer import NUM_VOXEL_CHANNELS, Voxelizer
 
+#: what VoxelPolicy.add_heads may copy per skill
+HEAD_PARTS = ("decoder", "encoder", "language")
 PARAMETER_GROUPS = ("encoder", "perceiver", "perceiver_extensions", "prompts", "prompts_old", "decoder",
                     "heads", "heads_old")
 OUTPUT_KEYS = ("trans", "rot", "grip", "collision", "features")
@@ -181,12 +183,13 @@ class VoxelPolicy(nn.Module):
         """A decoder per skill of ``{skill: its instructions}``, a copy of the shared decoder
         (so outputs stay identical), read by the samples whose instruction is one of the
         skill's. An instruction no head claims goes to the shared decoder. With ``"encoder"``
-        in ``parts`` the skill also gets copies of the voxel UNet and the patch embedding, so
-        its own features can adapt while the shared ones, and every other skill's outputs,
-        stay as they were."""
+        in ``parts`` the skill also gets copies of the voxel UNet and the patch embedding, with
+        ``"language"`` a copy of the language encoder (its words' embeddings, new words
+        included, then train for it alone), so its own features can adapt while the shared
+        ones, and every other skill's outputs, stay as they were."""
         parts = tuple(dict.fromkeys(str(p) for p in parts))
-        if "decoder" not in parts or not set(parts) <= {"decoder", "encoder"}:
-            raise ValueError(f"add_heads: parts must be ('decoder',) or ('decoder', 'encoder'), got {parts}")
+        if "decoder" not in parts or not set(parts) <= set(HEAD_PARTS):
+            raise ValueError(f"add_heads: parts must include 'decoder' and be among {HEAD_PARTS}, got {parts}")
         table = {str(k): [str(t) for t in v] for k, v in dict(instructions).items()}
         known = [k for k in table if k in self.heads]
         if known:
@@ -203,9 +206,13 @@ class VoxelPolicy(nn.Module):
             self.heads[skill] = copy.deepcopy(self.decoder)
             self._routes.update({t: skill for t in texts})
             new += list(self.heads[skill].parameters())
+            own = {}
             if "encoder" in parts:
-                self.encoder_heads[skill] = nn.ModuleDict(
-                    {"voxel_encoder": copy.deepcopy(self.voxel_encoder), "patchify": copy.deepcopy(self.patchify)})
+                own.update(voxel_encoder=copy.deepcopy(self.voxel_encoder), patchify=copy.deepcopy(self.patchify))
+            if "language" in parts:
+                own["language_encoder"] = copy.deepcopy(self.language_encoder)
+            if own:
+                self.encoder_heads[skill] = nn.ModuleDict(own)
                 new += list(self.encoder_heads[skill].parameters())
         event = {"op": "add_heads", "instructions": table}
         if parts != ("decoder",):  # growth logs of decoder heads read as they always did
@@ -308,7 +315,7 @@ class VoxelPolicy(nn.Module):
         if low_dim.shape != (b, self.config.proprio_dim):
             raise ValueError(f"VoxelPolicy: low_dim must be ({b}, {self.config.proprio_dim}), got {tuple(low_dim.shape)}")
         texts = _instructions_list(instructions, b)
-        lang, lang_pad = self.language_encoder(texts)
+        lang, lang_pad = self._language(texts)
         if self.config.channels_last:
             grid = grid.contiguous(memory_format=torch.channels_last_3d)
         low_dim = self.proprio_norm(low_dim)
@@ -328,13 +335,25 @@ class VoxelPolicy(nn.Module):
         """Per instruction, the head that decodes it ("" for the shared decoder)."""
         return [self._routes.get(t, "") for t in texts]
 
+    def _language(self, texts) -> Tuple[Tensor, Tensor]:
+        """(tokens, pad mask), each row through its skill's language encoder copy or the shared one."""
+        lang, pad = self.language_encoder(texts)
+        names = [n if n in self.encoder_heads and "language_encoder" in self.encoder_heads[n] else ""
+                 for n in self.route(texts)]
+        for n in sorted(set(names) - {""}):
+            own, _ = self.encoder_heads[n]["language_encoder"](texts)
+            rows = torch.tensor([m == n for m in names], device=lang.device)
+            lang = torch.where(rows.reshape(-1, 1, 1), own, lang)
+        return lang, pad
+
     def _encode(self, texts, grid: Tensor, language: Optional[Tensor]) -> Tuple[Tensor, Tensor]:
         """(full-resolution features, patch tokens), each row through its skill's encoder copy
         or the shared one."""
-        if not len(self.encoder_heads):
+        names = [n if n in self.encoder_heads and "voxel_encoder" in self.encoder_heads[n] else ""
+                 for n in self.route(texts)]
+        if not any(names):
             feats = self.voxel_encoder(grid, language)
             return feats, self.patchify(feats)
-        names = [n if n in self.encoder_heads else "" for n in self.route(texts)]
         out = None
         # As in _decode: a mixed batch runs every encoder involved on all rows and keeps each
         # one's own rows, so that old rows stay bit-identical to the batch they ran in before.

@@ -37,8 +37,9 @@ def skill_instructions(skill: str, dataset=None) -> list[str]:
     return sorted(texts)
 
 
-#: head_parts -> VoxelPolicy.add_heads's parts
-HEAD_PARTS = {"decoder": ("decoder",), "encoder+decoder": ("decoder", "encoder")}
+#: head_parts -> VoxelPolicy.add_heads's parts ("+"-joined, in any order)
+HEAD_PARTS = {"decoder": ("decoder",), "encoder+decoder": ("decoder", "encoder"),
+              "language+decoder": ("decoder", "language"), "encoder+language+decoder": ("decoder", "encoder", "language")}
 
 
 @dataclass
@@ -47,8 +48,10 @@ class SkillHeads(Plugin):
     main_option: ClassVar[str] = "skill_heads"
 
     skill_heads: bool = True
-    #: what each new skill gets a copy of: "decoder", or "encoder+decoder" (the voxel UNet
-    #: and patch embedding too, so its features can adapt; the PerceiverIO stays shared)
+    #: what each new skill gets a copy of: "decoder"; "encoder+decoder" (the voxel UNet and
+    #: patch embedding too, so its features can adapt); "language+decoder" (its own word
+    #: embeddings: a base that never saw a word leaves it random and frozen otherwise);
+    #: "encoder+language+decoder". The PerceiverIO stays shared.
     head_parts: str = "decoder"
 
     def __post_init__(self):
