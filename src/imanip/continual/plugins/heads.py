@@ -65,7 +65,7 @@ class SkillHeads(Plugin):
             return
         table = {s: skill_instructions(s, ctx.datasets.get(s)) for s in ctx.stage.new}
         ctx.module.policy.add_heads(table, HEAD_PARTS[self.head_parts])
-        ctx.log(f"heads: a {self.head_parts} of their own for {list(table)} "
+        ctx.log(f"heads: copies of the {self.head_parts} for {list(table)} "
                 f"({sum(len(v) for v in table.values())} instructions)")
 
     def freeze_parameters(self, ctx: StageContext) -> None:
