@@ -189,6 +189,19 @@ def make_reference_trainer(cfg: PolicyConfig, attention: str = "peract"):
 RECIPE = dict(input_dropout=0.0, attn_dropout=0.0)
 
 
+def alternated_rates(arms: dict, seconds: float, rounds: int) -> tuple[dict, dict]:
+    """``{name: (step, batch)}`` -> (median steps/s per arm, every window's rate): each arm
+    warmed twice, then one window per arm per round, so that all see the same load."""
+    for step, td in arms.values():
+        for _ in range(2):
+            step(td)
+    rates = {name: [] for name in arms}
+    for _ in range(rounds):
+        for name, (step, td) in arms.items():
+            rates[name].append(steps_per_second(step, td, 0, seconds / rounds, windows=1)["median"])
+    return {k: sorted(r)[len(r) // 2] for k, r in rates.items()}, rates
+
+
 def bench_reference(seconds: float, rounds: int = 5) -> dict:
     """The cpu policy's step (the base recipe's settings) against the PerAct-shaped
     reference's (benchmarks/peract_reference.py), with PerAct's attention widths and with
@@ -205,14 +218,7 @@ def bench_reference(seconds: float, rounds: int = 5) -> dict:
         arms[name], out["optimizer"][name], out["params"][name] = make_reference_trainer(cfg, attention)
     for b in (1, 4):
         td = synthetic_batch(cfg, b)
-        for step in arms.values():  # warm every arm
-            for _ in range(2):
-                step(td)
-        rates = {name: [] for name in arms}
-        for _ in range(rounds):
-            for name, step in arms.items():
-                rates[name].append(steps_per_second(step, td, 0, seconds / rounds, windows=1)["median"])
-        med = {k: sorted(r)[len(r) // 2] for k, r in rates.items()}
+        med, rates = alternated_rates({name: (step, td) for name, step in arms.items()}, seconds, rounds)
         out[f"b{b}"] = {"steps_per_s_median": med, "steps_per_s_windows": rates,
                         **{f"ratio_imanip_over_{k}": round(med["imanip_cpu"] / med[k], 3) for k in arms if k != "imanip_cpu"}}
     return out
@@ -237,14 +243,7 @@ def bench_layouts(seconds: float, rounds: int = 4) -> dict:
         policy = VoxelPolicy(cfg).train()
         params[name] = sum(p.numel() for p in policy.parameters())
         arms[name] = (make_trainer(policy)[0], synthetic_batch(cfg, 4))
-    for step, td in arms.values():
-        for _ in range(2):
-            step(td)
-    rates = {name: [] for name in arms}
-    for _ in range(rounds):
-        for name, (step, td) in arms.items():
-            rates[name].append(steps_per_second(step, td, 0, seconds / rounds, windows=1)["median"])
-    med = {k: sorted(r)[len(r) // 2] for k, r in rates.items()}
+    med, rates = alternated_rates(arms, seconds, rounds)
     return {"batch": 4, "layouts": {k: {kk: list(vv) if isinstance(vv, tuple) else vv for kk, vv in v.items()}
                                     for k, v in LAYOUTS.items()},
             "params": params, "steps_per_s_median": med, "steps_per_s_windows": rates,

@@ -59,13 +59,14 @@ def owner(section: str):
     return None
 
 
-def owner_fields(section: str) -> dict[str, Any]:
-    """Field name -> type of ``section``'s owner, without the fields set elsewhere."""
+def owner_fields(section: str, without=None) -> dict[str, Any]:
+    """Field name -> type of ``section``'s owner, without the fields set elsewhere and those
+    in ``without`` (default: the experiment keys the section holds)."""
     cls = owner(section)
     if cls is None:
         return {}
     hints = typing.get_type_hints(cls)
-    skip = set(OWNED_ELSEWHERE.get(section, {})) | set(SECTIONS[section])
+    skip = set(OWNED_ELSEWHERE.get(section, {})) | set(SECTIONS[section] if without is None else without)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls) if f.init and f.name not in skip}
 
 
@@ -156,10 +157,10 @@ def unfold(data: Mapping) -> dict:
 
 
 def check_owner(section: str, values: Mapping, build) -> None:
-    """Let the owner check ``values`` (``build(**values)`` raises on a bad one); the error
-    names the section's key."""
+    """Let the owner check ``values``: ``build()`` makes the owner with them and raises on a
+    bad one; the error names the section's keys."""
     try:
-        build(**values)
+        build()
     except (TypeError, ValueError) as exc:
         keys = ", ".join(f"{section}.{k}" for k in values)
         raise ValueError(f"{keys or section}: {exc}") from None
@@ -180,10 +181,8 @@ def stage_options(pairs, flags: Mapping[str, str], command: str) -> tuple[dict, 
             raise ValueError(f"{command}: --set {key}: use {flags[section][name]}")
         if name in OWNED_ELSEWHERE.get(section, {}):
             raise ValueError(f"{command}: --set {key}: set by {OWNED_ELSEWHERE[section][name]}, not by a key")
-        hints = typing.get_type_hints(owner(section))
-        names = {f.name for f in dataclasses.fields(owner(section)) if f.init}
-        names -= set(OWNED_ELSEWHERE.get(section, {})) | set(flags.get(section, {}))
-        if name not in names:
-            raise ValueError(f"{command}: --set {key}: unknown key; {section}.* takes {sorted(names)}")
-        opened[section][name] = coerce_field(key, text.strip(), hints[name])
+        fields = owner_fields(section, without=flags.get(section, {}))
+        if name not in fields:
+            raise ValueError(f"{command}: --set {key}: unknown key; {section}.* takes {sorted(fields)}")
+        opened[section][name] = coerce_field(key, text.strip(), fields[name])
     return opened["train"], opened["policy"]

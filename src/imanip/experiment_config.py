@@ -195,8 +195,8 @@ class ExperimentConfig:
         for section, values in (("train", self.train), ("policy", self.policy_overrides)):
             for name in values:
                 config_tree.place(f"{section}.{name}")
-        config_tree.check_owner("train", self.train, lambda **kw: self.train_config(0))
-        config_tree.check_owner("policy", self.policy_overrides, lambda **kw: self.policy_config())
+        config_tree.check_owner("train", self.train, lambda: self.train_config(0))
+        config_tree.check_owner("policy", self.policy_overrides, self.policy_config)
 
     def train_config(self, seed: int):
         """The stage training configuration of one run (seed ``seed``)."""

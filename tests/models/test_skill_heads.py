@@ -75,24 +75,37 @@ def test_heads_have_their_groups_replay_into_a_loadable_model_and_bad_requests_a
         a.add_heads({"empty": []})
 
 
-def test_encoder_heads_are_exact_at_growth_touch_only_their_rows_and_replay():
-    torch.manual_seed(2)
+def _grown_exactly(seed, parts):
+    """A module, a batch and its outputs before ``NEW`` got heads with ``parts``; the outputs
+    after growth are checked equal to the last bit."""
+    torch.manual_seed(seed)
     module = VoxelPolicyModule(VoxelPolicy(tiny_config())).eval()
     td = make_batch(batch=4)
     ref = _outputs(module, td)
-    module.policy.add_heads(NEW, parts=("decoder", "encoder"))
+    module.policy.add_heads(NEW, parts=parts)
     after = _outputs(module, td)
     for k in HEADS:
         assert torch.equal(ref[k], after[k]), k
-    groups = module.policy.parameter_groups()
-    assert {n.split(".")[0] for n, _ in groups["heads"]} == {"heads", "encoder_heads"}
-    # the skill's own UNet moves its row only, and the shared encoder keeps every other row
+    return module, td, ref
+
+
+def _moves_only_its_row(module, td, ref, part, delta):
+    """Shift the skill's copy of ``part``: only its row (the third) may change."""
     with torch.no_grad():
-        for p in module.policy.encoder_heads["push"]["voxel_encoder"].parameters():
-            p.add_(0.05)
+        for p in module.policy.encoder_heads["push"][part].parameters():
+            p.add_(delta)
     moved = _outputs(module, td)
     for k in HEADS:
         assert [torch.equal(ref[k][i], moved[k][i]) for i in range(4)] == [True, True, False, True], k
+    return moved
+
+
+def test_encoder_heads_are_exact_at_growth_touch_only_their_rows_and_replay():
+    module, td, ref = _grown_exactly(2, ("decoder", "encoder"))
+    groups = module.policy.parameter_groups()
+    assert {n.split(".")[0] for n, _ in groups["heads"]} == {"heads", "encoder_heads"}
+    # the skill's own UNet moves its row only, and the shared encoder keeps every other row
+    moved = _moves_only_its_row(module, td, ref, "voxel_encoder", 0.05)
     for i in range(4):
         alone = _outputs(module, td[i:i + 1])
         torch.testing.assert_close(moved[("q", "trans")][i:i + 1], alone[("q", "trans")], rtol=1e-5, atol=1e-5)
@@ -105,18 +118,6 @@ def test_encoder_heads_are_exact_at_growth_touch_only_their_rows_and_replay():
 
 
 def test_a_language_head_learns_words_for_its_skill_alone():
-    torch.manual_seed(3)
-    module = VoxelPolicyModule(VoxelPolicy(tiny_config())).eval()
-    td = make_batch(batch=4)
-    ref = _outputs(module, td)
-    module.policy.add_heads(NEW, parts=("decoder", "language"))
-    after = _outputs(module, td)
-    for k in HEADS:
-        assert torch.equal(ref[k], after[k]), k
+    module, td, ref = _grown_exactly(3, ("decoder", "language"))
     assert "voxel_encoder" not in module.policy.encoder_heads["push"]
-    with torch.no_grad():
-        for p in module.policy.encoder_heads["push"]["language_encoder"].parameters():
-            p.add_(0.2)
-    moved = _outputs(module, td)
-    for k in HEADS:
-        assert [torch.equal(ref[k][i], moved[k][i]) for i in range(4)] == [True, True, False, True], k
+    _moves_only_its_row(module, td, ref, "language_encoder", 0.2)

@@ -338,19 +338,19 @@ class VoxelPolicy(nn.Module):
     def _language(self, texts) -> Tuple[Tensor, Tensor]:
         """(tokens, pad mask), each row through its skill's language encoder copy or the shared one."""
         lang, pad = self.language_encoder(texts)
+        if not len(self.encoder_heads):
+            return lang, pad
         names = [n if n in self.encoder_heads and "language_encoder" in self.encoder_heads[n] else ""
                  for n in self.route(texts)]
         for n in sorted(set(names) - {""}):
-            own, _ = self.encoder_heads[n]["language_encoder"](texts)
-            rows = torch.tensor([m == n for m in names], device=lang.device)
-            lang = torch.where(rows.reshape(-1, 1, 1), own, lang)
+            lang = _keep_rows(names, n, self.encoder_heads[n]["language_encoder"](texts)[0], lang)
         return lang, pad
 
     def _encode(self, texts, grid: Tensor, language: Optional[Tensor]) -> Tuple[Tensor, Tensor]:
         """(full-resolution features, patch tokens), each row through its skill's encoder copy
         or the shared one."""
         names = [n if n in self.encoder_heads and "voxel_encoder" in self.encoder_heads[n] else ""
-                 for n in self.route(texts)]
+                 for n in self.route(texts)] if len(self.encoder_heads) else []
         if not any(names):
             feats = self.voxel_encoder(grid, language)
             return feats, self.patchify(feats)
@@ -362,11 +362,7 @@ class VoxelPolicy(nn.Module):
                              else (self.voxel_encoder, self.patchify))
             feats = enc(grid, language)
             part = (feats, patchify(feats))
-            if out is None:
-                out = part
-                continue
-            rows = torch.tensor([m == n for m in names], device=grid.device)
-            out = tuple(torch.where(rows.reshape(-1, *([1] * (v.dim() - 1))), v, o) for v, o in zip(part, out))
+            out = part if out is None else tuple(_keep_rows(names, n, v, o) for v, o in zip(part, out))
         return out
 
     def _decode(self, texts, tokens, feats, low_dim, target_index, language) -> Dict[str, Tensor]:
@@ -382,12 +378,7 @@ class VoxelPolicy(nn.Module):
         out = None
         for n, dec in sorted(decoders.items()):
             part = dec(tokens, feats, low_dim, target_index, language)
-            if out is None:
-                out = dict(part)
-                continue
-            rows = torch.tensor([m == n for m in names], device=tokens.device)
-            for k, v in part.items():
-                out[k] = torch.where(rows.reshape(-1, *([1] * (v.dim() - 1))), v, out[k])
+            out = dict(part) if out is None else {k: _keep_rows(names, n, v, out[k]) for k, v in part.items()}
         return out
 
     def forward(
@@ -419,6 +410,12 @@ class VoxelPolicy(nn.Module):
         points, colors, point_mask = flatten_cloud(points, colors, point_mask)
         grid = self.voxelizer(points, colors, point_mask)
         return self.forward_grid(grid, low_dim, instructions, target_index)
+
+
+def _keep_rows(names: Sequence[str], name: str, value: Tensor, into: Tensor) -> Tensor:
+    """``value`` on the rows routed to ``name`` (``names``: each row's route), ``into`` elsewhere."""
+    rows = torch.tensor([m == name for m in names], device=value.device)
+    return torch.where(rows.reshape(-1, *([1] * (value.dim() - 1))), value, into)
 
 
 def flatten_cloud(points: Tensor, colors: Tensor, mask: Optional[Tensor] = None, names=("points", "colors", "point_mask")):
