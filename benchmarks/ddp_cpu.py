@@ -25,7 +25,7 @@ def train(steps: int, batch: int) -> float:
 
     from imanip import distributed
     from imanip.objectives import KeyframeActionLoss
-    from imanip.training.single import make_policy
+    from imanip.models.factory import make_policy
 
     distributed.init_from_env()
     module = make_policy("cpu", seed=0)

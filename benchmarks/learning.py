@@ -4,7 +4,7 @@
     python benchmarks/learning.py --skills turn_tap,open_drawer --steps 2000 \\
         --eval-at 500,1000,1500 --heldout-demos 5 --episodes 10
 
-It trains the policy with the project's own trainer (``StageTrainer``, keyframe-balanced
+It trains the policy with the stage every entry point builds (``imanip.training.stage.build_stage``: keyframe-balanced
 ``KeyframeBatches``, ``KeyframeActionLoss``, SE(3) augmentation unless ``--no-augment``)
 and prints, one JSON object per line:
 
@@ -31,7 +31,7 @@ Demos are recorded once into ``--data-dir`` (the experiments' cache layout) unle
 (``--set conv_norm=none --set proprio_to_heads=false --set head_norm=false --set
 local_features=false --set language_film=false`` is PerAct's own architecture; ``--max-yaw-deg 45`` its yaw
 augmentation). ``--mirror P`` reflects that share of the samples left-to-right with the
-instruction's sides swapped (:mod:`imanip.objectives.mirror`); ``--variation-order
+instruction's sides swapped (:mod:`imanip.transforms.mirror`); ``--variation-order
 cycled`` records seed ``s`` in variation ``s % count``; ``--ema DECAY`` evaluates and saves
 the moving average of the weights (:mod:`imanip.training.averaging`), with the raw
 weights' held-out keyframe match beside it under ``raw`` (and their closed loop with
@@ -239,11 +239,10 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
-    from imanip.objectives.action_loss import KeyframeActionLoss
-    from imanip.data.batches import KeyframeBatches
     from imanip.training.checkpoint import save_policy
-    from imanip.training.single import make_policy
-    from imanip.training.trainer import StageTrainer, TrainConfig
+    from imanip.models.factory import make_policy
+    from imanip.training.stage import build_stage
+    from imanip.training.trainer import TrainConfig
 
     overrides = policy_overrides(args.overrides)
     train_sets, held_sets = load_sets(args)
@@ -254,24 +253,22 @@ def main(argv=None) -> int:
         optimizer=args.optimizer, warmup_steps=args.warmup, schedule=args.schedule, grad_clip=args.grad_clip or None,
         augment=not args.no_augment, max_yaw_deg=args.max_yaw_deg, translation_fraction=args.translation_fraction,
         seed=args.seed, progress=False, checkpoint_every=0, ema_decay=args.ema,
-        mirror=args.mirror,
+        mirror=args.mirror, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma,
     )
     curve, evals = [], []
-    losses = [KeyframeActionLoss(module, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma)]
+    extra = []
     if args.instruction_contrast:
         from imanip.objectives.instruction_contrast import InstructionContrastLoss, dataset_alternatives
 
         try:
-            losses.append(InstructionContrastLoss(
+            extra.append(InstructionContrastLoss(
                 module, dataset_alternatives(train_sets), weight=args.instruction_contrast, trans_sigma=args.trans_sigma,
                 samples=args.contrast_samples or None, seed=args.seed + 4))
         except ValueError as err:
             raise SystemExit(f"learning.py: --instruction-contrast: {err}") from None
-    trainer = StageTrainer(
-        module, losses,
-        KeyframeBatches.from_datasets(train_sets, seed=args.seed, balance=args.balance, keyframe_share=args.keyframe_share,
-                                       arrival_radius=args.arrival_radius),
-        cfg,
+    trainer = build_stage(
+        module, train_sets, cfg, balance=args.balance, keyframe_share=args.keyframe_share,
+        arrival_radius=args.arrival_radius, extra_losses=lambda: extra,
         checkpoint=args.checkpoint or None, extra_state=lambda: dict(curve=curve, evals=evals),
     )
     train_s = 0.0

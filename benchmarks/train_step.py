@@ -32,7 +32,8 @@ from tensordict import TensorDict
 from imanip.models import PolicyConfig, TokenEmbeddingLanguageEncoder, VoxelPolicy, VoxelPolicyModule, Voxelizer
 from imanip.models.autocast import autocast_dtype, cpu_has_native_bf16
 from imanip.models.voxel_encoder import GroupNorm3d
-from imanip.objectives import KeyframeActionLoss, SE3Augmentation
+from imanip.objectives import KeyframeActionLoss
+from imanip.transforms import SE3Augmentation
 
 POINTS = 128 * 128
 

@@ -122,7 +122,6 @@ def test_train_takes_the_budgets_sampling_options_in_range(capsys, tmp_path, fla
 
 
 def test_train_passes_the_sampling_options_to_its_batches(tmp_path, monkeypatch):
-    import imanip.training.single as single
     from imanip.data.batches import KeyframeBatches
     from synthetic_data import synthetic_dataset
 
@@ -136,7 +135,7 @@ def test_train_passes_the_sampling_options_to_its_batches(tmp_path, monkeypatch)
         seen.update(kwargs)
         return original(cls, datasets, seed=kwargs["seed"], balance="uniform")
 
-    monkeypatch.setattr(single.KeyframeBatches, "from_datasets", classmethod(spy))
+    monkeypatch.setattr(KeyframeBatches, "from_datasets", classmethod(spy))
     assert main(["train", "--data", str(tmp_path / "s0"), "--out", str(tmp_path / "run"), "--steps", "1",
                  "--warmup-steps", "0", "--keyframe-share", "0.5", "--arrival-radius", "0.03"]) == 0
     assert seen["keyframe_share"] == 0.5 and seen["arrival_radius"] == 0.03

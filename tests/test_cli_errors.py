@@ -8,7 +8,7 @@ import torch
 
 from imanip.cli import main
 from imanip.training.checkpoint import save_policy
-from imanip.training.single import make_policy
+from imanip.models.factory import make_policy
 from synthetic_data import synthetic_dataset
 
 
@@ -125,7 +125,7 @@ def test_trajectory_files_that_cannot_be_imported(capsys, tmp_path):
 
 def test_several_checkpoints_are_evaluated_as_one_ensemble(capsys, monkeypatch, tmp_path, policy_file):
     import imanip.evaluation as evaluation
-    from imanip.models.ensemble import PolicyEnsemble
+    from imanip.evaluation.ensemble import PolicyEnsemble
 
     other = tmp_path / "other.pt"
     save_policy(make_policy("cpu", seed=1), other, skills=["turn_tap"])
@@ -155,7 +155,7 @@ def test_an_ensemble_of_mismatched_checkpoints_is_refused(capsys, tmp_path, poli
 
 def test_guidance_wraps_the_policy_and_its_settings_are_checked(capsys, monkeypatch, policy_file):
     import imanip.evaluation as evaluation
-    from imanip.models.guidance import InstructionGuidance
+    from imanip.evaluation.guidance import InstructionGuidance
 
     seen = {}
 

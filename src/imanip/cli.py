@@ -299,7 +299,7 @@ def _cmd_eval(args) -> int:
         if len(loaded) == 1:
             module = loaded[0][0]
         else:
-            from .models.ensemble import PolicyEnsemble
+            from .evaluation.ensemble import PolicyEnsemble
 
             module = PolicyEnsemble([m for m, _ in loaded], names=args.checkpoint)
     except (FileNotFoundError, ValueError) as exc:
@@ -325,7 +325,7 @@ def _cmd_eval(args) -> int:
               file=sys.stderr)
         return 1
     if args.guidance is not None:
-        from .models.guidance import InstructionGuidance, skill_instructions
+        from .evaluation.guidance import InstructionGuidance, skill_instructions
 
         try:
             module = InstructionGuidance(module, skill_instructions(skills), args.guidance,

@@ -68,7 +68,7 @@ class ExperimentConfig:
     warmup_steps: int = 100
     augment: bool = True
     #: the share of training samples reflected left-to-right, "left"/"right" swapped in
-    #: their instruction (imanip.objectives.mirror); 0: none
+    #: their instruction (imanip.transforms.mirror); 0: none
     mirror: float = 0.0
     #: Gaussian targets of the translation head (voxels) and the rotation head (bins);
     #: 0: one-hot (imanip.objectives.soft_targets)

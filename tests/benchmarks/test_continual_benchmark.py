@@ -8,7 +8,7 @@ from benchmark_scripts import load_benchmark
 from synthetic_data import synthetic_dataset
 
 from imanip.training.checkpoint import save_policy
-from imanip.training.single import make_policy
+from imanip.models.factory import make_policy
 
 SKILLS = ("open_drawer", "turn_tap", "slide_block")
 

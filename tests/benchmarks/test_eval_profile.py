@@ -10,7 +10,7 @@ from benchmark_scripts import load_benchmark
 @pytest.mark.sim
 def test_splits_the_episodes_seconds_by_stage(simulator, tmp_path, capsys):
     from imanip.training.checkpoint import save_policy
-    from imanip.training.single import make_policy
+    from imanip.models.factory import make_policy
 
     path = save_policy(make_policy("cpu", seed=0), tmp_path / "policy.pt", skills=["open_drawer"])
     bench = load_benchmark("eval_profile")

@@ -26,7 +26,7 @@ def test_failures_are_told_apart_by_whose_path_they_follow():
 @pytest.mark.sim
 def test_an_untrained_policy_is_traced_against_every_variation(simulator, tmp_path, capsys):
     from imanip.training.checkpoint import save_policy
-    from imanip.training.single import make_policy
+    from imanip.models.factory import make_policy
 
     path = save_policy(make_policy("cpu", seed=0), tmp_path / "policy.pt", skills=["turn_tap"])
     assert _bench().main([str(path), "--skill", "turn_tap", "--episodes", "1", "--max-keyframes", "3",

@@ -20,7 +20,7 @@ from imanip.continual import ContinualLearner, LearnerConfig, Scenario, preset  
 from imanip.evaluation.offline import offline_evaluator  # noqa: E402
 from imanip.objectives.action_loss import KeyframeActionLoss  # noqa: E402
 from imanip.training import KeyframeBatches, StageTrainer, TrainConfig  # noqa: E402
-from imanip.training.single import make_policy  # noqa: E402
+from imanip.models.factory import make_policy  # noqa: E402
 
 TINY = dict(voxel_size=16, unet_channels=(8, 16), voxel_feat_dim=8, token_dim=32, proprio_hidden=32, lang_dim=32,
             num_latents=16, latent_dim=32, depth=2, latent_heads=2, latent_dim_head=16, cross_dim_head=16,

@@ -32,7 +32,7 @@ def test_one_ddp_step_equals_one_step_on_the_union_of_the_ranks_batches(tmp_path
 
     from imanip.objectives.action_loss import KeyframeActionLoss
     from imanip.data.batches import to_policy_batch
-    from imanip.training.single import make_policy
+    from imanip.models.factory import make_policy
 
     torchrun("step", tmp_path)
     r0, r1 = (torch.load(tmp_path / f"step_rank{r}.pt", weights_only=False) for r in range(2))

@@ -7,7 +7,7 @@ from imanip.continual import ContinualLearner, LearnerConfig, Scenario, preset
 from imanip.continual.plugins import StageContext, make_teacher
 from imanip.evaluation.offline import offline_evaluator
 from imanip.training import TrainConfig
-from imanip.training.single import make_policy
+from imanip.models.factory import make_policy
 from synthetic_data import synthetic_dataset
 
 
@@ -228,7 +228,7 @@ def test_a_methods_regulariser_is_trained_from_the_first_incremental_stage(datas
 
 
 def test_the_stage_loss_trains_on_the_configured_soft_targets(datasets, tmp_path, monkeypatch):
-    import imanip.continual.learner as learner_module
+    import imanip.training.stage as stage_module
     from imanip.objectives import KeyframeActionLoss
 
     built = []
@@ -238,7 +238,7 @@ def test_the_stage_loss_trains_on_the_configured_soft_targets(datasets, tmp_path
             super().__init__(*args, **kwargs)
             built.append((self.trans_sigma, self.rot_sigma))
 
-    monkeypatch.setattr(learner_module, "KeyframeActionLoss", Spy)
+    monkeypatch.setattr(stage_module, "KeyframeActionLoss", Spy)
     train = TrainConfig(steps=2, batch_size=2, warmup_steps=1, checkpoint_every=1, progress=False,
                         trans_sigma=1.5, rot_sigma=0.5)
     scenario = Scenario.parse("B1-1N1", ["s0", "s1"])

@@ -117,7 +117,7 @@ def test_instruction_contrast_is_a_method_option_over_the_learned_skills_instruc
     from imanip.continual.plugins import InstructionContrast, StageContext
     from imanip.continual.scenario import Stage
     from imanip.objectives import InstructionContrastLoss
-    from imanip.training.single import make_policy
+    from imanip.models.factory import make_policy
 
     m = preset("finetune").configure(contrast_weight=0.5)
     assert m.plugin("instruction_contrast") == InstructionContrast(0.5)

@@ -11,9 +11,9 @@ import imanip.experiment as experiment
 from imanip.evaluation import EVAL_SEED_BASE
 from imanip.evaluation.cache import EvalCache, outputs_fingerprint
 from imanip.experiment_config import EXPERIMENT_KEYS, ExperimentConfig
-from imanip.models.ensemble import PolicyEnsemble
+from imanip.evaluation.ensemble import PolicyEnsemble
 from imanip.models.factory import make_policy
-from imanip.models.guidance import skill_instructions
+from imanip.evaluation.guidance import skill_instructions
 from imanip.training.checkpoint import load_policy, save_policy
 
 #: the cpu size's structure at toy widths, in fp32 (a fingerprint costs a few forward passes)

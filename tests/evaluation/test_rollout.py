@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from imanip.evaluation import evaluate_skills
-from imanip.training.single import make_policy
+from imanip.models.factory import make_policy
 
 pytestmark = pytest.mark.sim
 

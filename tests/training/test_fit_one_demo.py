@@ -19,7 +19,7 @@ from imanip.data.recording import record_skill
 from imanip.evaluation.offline import action_match
 from imanip.objectives.action_loss import KeyframeActionLoss
 from imanip.data.batches import KeyframeBatches
-from imanip.training.single import make_policy
+from imanip.models.factory import make_policy
 from imanip.training.trainer import StageTrainer, TrainConfig
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]

@@ -20,7 +20,7 @@ from imanip.data.dataset import KeyframeDataset
 from imanip.data.recording import record_skill
 from imanip.evaluation.grounding import instruction_sensitivity
 from imanip.objectives.action_loss import KeyframeActionLoss
-from imanip.training.single import make_policy
+from imanip.models.factory import make_policy
 from imanip.training.trainer import StageTrainer, TrainConfig
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]

@@ -2,7 +2,7 @@ import pytest
 import torch
 from imanip.objectives.action_loss import KeyframeActionLoss
 from imanip.training import KeyframeBatches, StageTrainer, TrainConfig, load_policy, save_policy, steps_to_plateau
-from imanip.training.single import make_policy
+from imanip.models.factory import make_policy
 from synthetic_data import synthetic_dataset as _synthetic_dataset
 
 

@@ -5,7 +5,7 @@ import torch
 from imanip.objectives.action_loss import KeyframeActionLoss
 from imanip.training import KeyframeBatches, StageTrainer, TrainConfig
 from imanip.training.averaging import WeightAverage
-from imanip.training.single import make_policy
+from imanip.models.factory import make_policy
 from synthetic_data import synthetic_dataset
 
 

@@ -42,12 +42,11 @@ import torch
 
 from .. import distributed as dist_utils
 from ..files import DataFileError, atomic_write_text, folder_lock, load_tensors, save_described
-from ..objectives.action_loss import KeyframeActionLoss
-from ..data.batches import KeyframeBatches
 from ..models.factory import build_policy, policy_state
 from ..training.checkpoint import load_policy, save_policy
-from ..training.single import make_policy
-from ..training.trainer import StageTrainer, TrainConfig, seed_everything
+from ..models.factory import make_policy
+from ..training.stage import build_stage
+from ..training.trainer import TrainConfig, seed_everything
 from .methods import Method
 from .metrics import compute_metrics
 from .plugins import PluginStepHooks, StageContext
@@ -274,13 +273,6 @@ class ContinualLearner:
             for p in self.plugins:
                 skills = tuple(p.training_skills(ctx, skills))
             ctx.skills = skills
-            source = KeyframeBatches.from_datasets([self.datasets[s] for s in skills], seed=cfg.seed,
-                                                   skill_ids=[self.skill_ids[s] for s in skills],
-                                                   keyframe_share=self.config.keyframe_share,
-                                                   arrival_radius=self.config.arrival_radius)
-            for p in self.plugins:
-                source = p.batch_source(ctx, source)
-            losses = [KeyframeActionLoss(module, trans_sigma=cfg.trans_sigma, rot_sigma=cfg.rot_sigma)] + [loss for p in self.plugins for loss in p.losses(ctx)]
             stage_dir = self.out / f"stage_{stage.index}"
             stepped = [p for p in self.plugins if p.overrides("after_step")]
 
@@ -289,9 +281,17 @@ class ContinualLearner:
                     p.after_step(ctx, step, scalars)
 
             hooks = PluginStepHooks(self.plugins, ctx)
-            trainer = StageTrainer(module, losses, source, cfg, checkpoint=stage_dir / "trainer.pt",
-                                   logger=self.logger, tag=f"stage{stage.index}",
-                                   on_step=on_step if stepped else None, step_hooks=hooks if hooks else None)
+            def wrap_source(source, ctx=ctx):
+                for p in self.plugins:
+                    source = p.batch_source(ctx, source)
+                return source
+
+            trainer = build_stage(
+                module, [self.datasets[s] for s in skills], cfg, skill_ids=[self.skill_ids[s] for s in skills],
+                keyframe_share=self.config.keyframe_share, arrival_radius=self.config.arrival_radius,
+                wrap_source=wrap_source, extra_losses=lambda ctx=ctx: [loss for p in self.plugins for loss in p.losses(ctx)],
+                checkpoint=stage_dir / "trainer.pt", logger=self.logger, tag=f"stage{stage.index}",
+                on_step=on_step if stepped else None, step_hooks=hooks if hooks else None)
             trainable, total = count_parameters(module)
             self.log(f"stage {stage.index}: new {list(stage.new)}, {trainable}/{total} trainable parameters")
             stop = stop_in_stage[1] if stop_in_stage and stop_in_stage[0] == stage.index else None

@@ -65,7 +65,7 @@ def outputs_fingerprint(module, skill: str) -> str:
     (ensemble, guidance) is fingerprinted by what rebuilds it
     (:func:`imanip.experiment.policy_digest`), under a prefix of its own so the two kinds
     never collide. The module's train/eval modes are restored afterwards."""
-    from ..models.guidance import skill_instructions
+    from .guidance import skill_instructions
     from ..models.policy import VoxelPolicy, VoxelPolicyModule
 
     if isinstance(module, VoxelPolicy):

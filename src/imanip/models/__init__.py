@@ -6,14 +6,14 @@ language (:mod:`.language`) and proprioception (:mod:`.proprio_encoder`) in the
 Extendable PerceiverIO (:mod:`.perceiver`, :mod:`.attention`, :mod:`.extendable`), and
 decoded into translation, rotation (:mod:`.rotation`), gripper and collision logits
 (:mod:`.decoder`). :mod:`.policy` assembles it; :mod:`.actions` maps keyframes to and
-from the discrete targets; :mod:`.ensemble` lets several trained policies act as one.
+from the discrete targets; :mod:`.wrapper` is the base of the evaluation wrappers
+(:mod:`imanip.evaluation.ensemble`, :mod:`imanip.evaluation.guidance`).
 """
 
 from .actions import Q_KEYS, as_env_action, decode_action, encode_keyframe_action
 from .attention import Attention, FeedForward
 from .config import DEFAULT_SCENE_BOUNDS, PolicyConfig
 from .decoder import ActionDecoder, SpatialSoftmax3d
-from .ensemble import PolicyEnsemble
 from .extendable import ExtendableLinear
 from .language import (
     ClipLanguageEncoder,
@@ -47,6 +47,7 @@ from .voxelizer import (
     voxel_index_to_point,
     voxelize,
 )
+from .wrapper import PolicyWrapper
 
 __all__ = [
     "ActionDecoder",
@@ -57,7 +58,7 @@ __all__ = [
     "ExtendablePerceiverIO",
     "FeedForward",
     "LanguageEncoder",
-    "PolicyEnsemble",
+    "PolicyWrapper",
     "NUM_VOXEL_CHANNELS",
     "PARAMETER_GROUPS",
     "PatchEmbed3d",

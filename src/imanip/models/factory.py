@@ -17,6 +17,7 @@ from ..files import DataFileError
 from ..observation import LOW_DIM
 from .config import PolicyConfig
 from .policy import VoxelPolicy, VoxelPolicyModule
+from .wrapper import PolicyWrapper
 
 SIZES = {"cpu": PolicyConfig.cpu, "paper": PolicyConfig.paper}
 
@@ -26,12 +27,28 @@ ADDED_CONFIG_FIELDS = {"offset_head": False, "conv_norm": None, "proprio_to_head
                        "local_features": False, "language_film": False}
 
 
+def proprio_sample(datasets) -> torch.Tensor:
+    """Every ``("obs", "low_dim")`` of these datasets (:class:`~imanip.data.dataset.KeyframeDataset`
+    or anything with its ``data``), (N, proprio_dim), for the policy's proprio standardisation."""
+    rows = [torch.as_tensor(d.data.get(("obs", "low_dim"))[:]).float() for d in datasets]
+    rows = [r for r in rows if r.numel()]
+    if not rows:
+        raise ValueError("proprio_sample: the datasets hold no samples")
+    return torch.cat(rows)
+
+
 def make_policy(config: str = "cpu", bounds=None, seed: int = 0, proprio: Optional[torch.Tensor] = None,
-                low_dim: int = LOW_DIM, **overrides) -> VoxelPolicyModule:
+                low_dim: int = LOW_DIM, datasets=None, **overrides) -> VoxelPolicyModule:
     """A fresh policy of size ``config`` (``cpu`` or ``paper``) for scene ``bounds``, its
-    weights drawn from ``seed``; ``proprio`` (N, low_dim) fits its proprio standardisation."""
+    weights drawn from ``seed``; its proprio standardisation is fitted to ``proprio``
+    (N, low_dim) or to every sample of ``datasets``. The one way a policy is made
+    (:func:`build_policy` rebuilds a saved one)."""
     if config not in SIZES:
         raise ValueError(f"policy config must be one of {sorted(SIZES)}, got {config!r}")
+    if proprio is not None and datasets:
+        raise ValueError("make_policy: give proprio or datasets, not both")
+    if datasets:
+        proprio = proprio_sample(datasets)
     overrides = dict(dict(proprio_dim=low_dim), **overrides)
     if bounds is not None:
         overrides["scene_bounds"] = tuple(bounds)
@@ -44,18 +61,10 @@ def make_policy(config: str = "cpu", bounds=None, seed: int = 0, proprio: Option
 
 def policy_state(policy) -> dict:
     """What it takes to rebuild a (possibly grown) policy elsewhere: config, growth log,
-    weights; for a :class:`~imanip.models.ensemble.PolicyEnsemble`, ``{"ensemble": [...]}``
-    of its members' states; for an :class:`~imanip.models.guidance.InstructionGuidance`,
-    ``{"guided": {...}}`` with the wrapped module's state and the guidance's settings."""
-    from .ensemble import PolicyEnsemble
-    from .guidance import InstructionGuidance
-
-    if isinstance(policy, PolicyEnsemble):
-        return dict(ensemble=[policy_state(m) for m in policy.members])
-    if isinstance(policy, InstructionGuidance):
-        return dict(guided=dict(module=policy_state(policy.module),
-                                instructions={k: list(v) for k, v in policy.instructions.items()},
-                                weight=policy.weight, plausibility=policy.plausibility))
+    weights; for a :class:`~imanip.models.wrapper.PolicyWrapper` (an ensemble, guidance),
+    ``{state_key: its own state}``."""
+    if isinstance(policy, PolicyWrapper):
+        return {policy.state_key: policy.state(policy_state)}
     inner = getattr(policy, "policy", policy)
     return dict(
         config=dataclasses.asdict(inner.config),
@@ -84,34 +93,11 @@ def grown_policy(config: dict, growth_log: list, source: str = "policy") -> Voxe
 
 def build_policy(state: dict, source: str = "checkpoint"):
     """The policy ``state`` (from :func:`policy_state`) describes, a
-    :class:`~imanip.models.policy.VoxelPolicyModule` or one of the evaluation wrappers
-    (ensemble, guidance); ``source`` names the file in errors."""
-    if isinstance(state, dict) and "guided" in state:
-        from .guidance import InstructionGuidance
-
-        guided = state["guided"]
-        if not isinstance(guided, dict) or any(k not in guided for k in ("module", "instructions", "weight",
-                                                                         "plausibility")):
-            raise DataFileError(f"{source}: a guided policy state needs module, instructions, weight, plausibility")
-        if not isinstance(guided["instructions"], dict) or not all(
-                isinstance(v, (list, tuple)) for v in guided["instructions"].values()):
-            raise DataFileError(f"{source}: a guided policy state's instructions must map each skill to a list")
-        inner = build_policy(guided["module"], source)
-        try:
-            return InstructionGuidance(inner, guided["instructions"], guided["weight"], guided["plausibility"])
-        except ValueError as exc:
-            raise DataFileError(f"{source}: {exc}") from None
-    if isinstance(state, dict) and "ensemble" in state:
-        from .ensemble import PolicyEnsemble
-
-        states = state["ensemble"]
-        if not isinstance(states, list) or len(states) < 2:
-            raise DataFileError(f"{source}: an ensemble state needs a list of at least two policy states")
-        members = [build_policy(m, f"{source} (member {i})") for i, m in enumerate(states)]
-        try:
-            return PolicyEnsemble(members)
-        except ValueError as exc:
-            raise DataFileError(f"{source}: {exc}") from None
+    :class:`~imanip.models.policy.VoxelPolicyModule` or the
+    :class:`~imanip.models.wrapper.PolicyWrapper` it names; ``source`` names the file in errors."""
+    wrapper = PolicyWrapper.kind_in(state)
+    if wrapper is not None:
+        return wrapper.from_state(state[wrapper.state_key], build_policy, source)
     if not isinstance(state, dict) or any(k not in state for k in ("config", "growth_log", "state_dict")):
         got = sorted(state) if isinstance(state, dict) else type(state).__name__
         raise DataFileError(f"{source}: not a policy state (needs config, growth_log, state_dict; got {got})")

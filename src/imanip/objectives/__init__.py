@@ -1,7 +1,7 @@
-"""Training objectives for the voxel policy (TorchRL loss modules) and batch augmentation."""
+"""Training objectives for the voxel policy (TorchRL loss modules); the batch transforms
+(SE(3), mirror) are :mod:`imanip.transforms`."""
 
 from .action_loss import KeyframeActionLoss
-from .augmentation import SE3Augmentation, yaw_matrix
 from .instruction_contrast import InstructionContrastLoss, alternative_instructions
 
-__all__ = ["InstructionContrastLoss", "KeyframeActionLoss", "SE3Augmentation", "alternative_instructions", "yaw_matrix"]
+__all__ = ["InstructionContrastLoss", "KeyframeActionLoss", "alternative_instructions"]

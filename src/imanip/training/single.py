@@ -5,33 +5,14 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import torch
 
 from ..models import factory
-from ..data.batches import KeyframeBatches
 from .checkpoint import save_policy
-from .trainer import StageTrainer, TrainConfig
+from .stage import build_stage
+from .trainer import TrainConfig
 from .. import distributed as dist_utils
 from ..data.dataset import KeyframeDataset
 from ..files import atomic_write_json, claim_output, folder_lock
-from ..objectives.action_loss import KeyframeActionLoss
-
-
-def proprio_sample(datasets) -> torch.Tensor:
-    """Every ``("obs", "low_dim")`` of these datasets, (N, proprio_dim), for the policy's
-    proprio standardisation."""
-    rows = [torch.as_tensor(d.data.get(("obs", "low_dim"))[:]).float() for d in datasets]
-    rows = [r for r in rows if r.numel()]
-    if not rows:
-        raise ValueError("proprio_sample: the datasets hold no samples")
-    return torch.cat(rows)
-
-
-def make_policy(config: str = "cpu", bounds=None, seed: int = 0, datasets=None, **overrides):
-    """A fresh policy module (:func:`imanip.models.factory.make_policy`); with ``datasets``,
-    its proprio standardisation is fitted to their samples."""
-    return factory.make_policy(config, bounds, seed, proprio=proprio_sample(datasets) if datasets else None,
-                               **overrides)
 
 
 #: what ``train_policy`` writes into its ``out`` folder (all ``--overwrite`` deletes)
@@ -66,13 +47,11 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
             raise FileNotFoundError(f"{out}: no trainer.pt to resume")
         claim_output(out, TRAIN_OUTPUTS, overwrite=overwrite, command="imanip train", resumable=resume)
     dist_utils.barrier()
-    module = make_policy(config, bounds, seed, datasets=datasets, **policy_options)
+    module = factory.make_policy(config, bounds, seed, datasets=datasets, **policy_options)
     skills = list(dict.fromkeys(d.skill for d in datasets))
-    trainer = StageTrainer(
-        module, [KeyframeActionLoss(module)], KeyframeBatches.from_datasets(datasets, seed=seed, balance=balance, keyframe_share=keyframe_share,
-                                                                   arrival_radius=arrival_radius), cfg,
-        checkpoint=out / "trainer.pt", logger=CSVLogger("train", log_dir=str(out / "logs")),
-    )
+    trainer = build_stage(module, datasets, cfg, balance=balance, keyframe_share=keyframe_share,
+                          arrival_radius=arrival_radius, checkpoint=out / "trainer.pt",
+                          logger=CSVLogger("train", log_dir=str(out / "logs")))
     t = time.perf_counter()
     from contextlib import nullcontext
 

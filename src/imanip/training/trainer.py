@@ -1,6 +1,7 @@
 """One stage of training: the loop the continual learner calls once per stage.
 
-It draws batches from a sampler, applies PerAct's SE(3) augmentation, sums the loss
+It draws batches from a batch source, applies the batch transforms (:mod:`imanip.transforms`:
+the mirror, PerAct's SE(3) motion, or any list given), sums the loss
 modules' ``loss_*`` terms (the action loss, plus whatever a method adds: distillation,
 EWC, ...), steps the optimiser under a warm-up + cosine schedule, shows a progress bar
 with the loss and steps/s, logs scalars, and checkpoints everything needed to resume
@@ -32,8 +33,7 @@ from ..data.batches import BatchSource, to_policy_batch
 from ..files import DataFileError, load_tensors, save_described
 from .averaging import WeightAverage
 from .checkpoint import policy_state
-from ..objectives.augmentation import SE3Augmentation
-from ..objectives.mirror import MirrorAugmentation
+from ..transforms import check_transforms, transforms_for
 from ..objectives.soft_targets import check_sigma
 
 
@@ -59,7 +59,7 @@ class TrainConfig:
     #: the network to read the rotation off the whole cloud. Translation only by default.
     max_yaw_deg: float = 0.0
     #: the chance that a sample is reflected left-to-right, with "left" and "right" swapped in
-    #: its instruction (imanip.objectives.mirror; independent of ``augment``); 0: never
+    #: its instruction (imanip.transforms.mirror; independent of ``augment``); 0: never
     mirror: float = 0.0
     #: Gaussian targets for the translation (voxels) and rotation (bins) heads, read by the
     #: callers that build the stage's KeyframeActionLoss (imanip.objectives.soft_targets);
@@ -153,6 +153,17 @@ def _set_rng_state(state: dict) -> None:
     random.setstate((p["version"], tuple(int(x) for x in p["internal"].tolist()), p["gauss"]))
 
 
+#: where checkpoints written before the transforms owned their streams kept them
+_LEGACY_STREAM_KEYS = {"se3": "aug_generator", "mirror": "mirror_generator"}
+
+
+def _transform_state(own: dict, key: str) -> dict:
+    if "transforms" in own:
+        return own["transforms"].get(key, {})
+    legacy = own.get(_LEGACY_STREAM_KEYS.get(key, ""))
+    return {} if legacy is None else {"generator": legacy}
+
+
 class StageTrainer:
     """Trains ``module`` (a VoxelPolicyModule) for one stage.
 
@@ -175,13 +186,16 @@ class StageTrainer:
             ``after_backward`` (the step's gradients, before clipping and the update) and
             ``after_update``. A hook that draws random numbers must draw them from a stream
             it saves, or a resumed stage differs from an uninterrupted one.
+        transforms: the :class:`~imanip.transforms.BatchTransform` list applied to every
+            batch in order (None: what ``config`` asks for, :func:`~imanip.transforms.transforms_for`);
+            their streams are checkpointed under their ``state_key``.
     """
 
     def __init__(self, module, losses: Sequence, sampler, config: TrainConfig,
                  checkpoint: Optional[str | Path] = None, logger=None, tag: str = "train",
                  extra_state: Optional[Callable[[], dict]] = None,
                  on_step: Optional[Callable[[int, dict], None]] = None,
-                 step_hooks: Optional["StepHooks"] = None):
+                 step_hooks: Optional["StepHooks"] = None, transforms: Optional[Sequence] = None):
         self.module = module
         self.step_hooks = step_hooks
         self.losses = list(losses)
@@ -205,7 +219,6 @@ class StageTrainer:
         if config.batch_size % self.world:
             raise ValueError(f"StageTrainer: the global batch {config.batch_size} does not split over {self.world} ranks")
         self.local_batch = config.batch_size // self.world
-        self.aug_generator = torch.Generator().manual_seed(dist_utils.rank_seed(config.seed) + 1)
         if not isinstance(sampler, BatchSource):
             missing = [m for m in ("__len__", "sample", "state_dict", "load_state_dict", "reseed")
                        if not callable(getattr(sampler, m, None))]
@@ -222,22 +235,8 @@ class StageTrainer:
             # Built after growth and freezing: DDP reduces exactly the parameters that
             # require gradients now, so frozen groups cost no communication.
             self.ddp = DistributedDataParallel(module.policy, find_unused_parameters=config.find_unused_parameters)
-        # A PerAct-style low_dim (4 values) holds no hand position to move.
-        hand_slice = (config.low_dim_position
-                      if config.low_dim_position and cfg.proprio_dim >= config.low_dim_position[1] else None)
-        self.augmentation = None
-        if config.augment:
-            self.augmentation = SE3Augmentation(
-                self.bounds, self.voxel_size, translation_fraction=config.translation_fraction,
-                max_yaw_deg=config.max_yaw_deg, generator=self.aug_generator, low_dim_position=hand_slice,
-            )
-        self.mirror_generator = torch.Generator().manual_seed(dist_utils.rank_seed(config.seed) + 3)
-        self.mirror = None
-        if config.mirror > 0:
-            self.mirror = MirrorAugmentation(
-                self.bounds, self.voxel_size, probability=config.mirror, generator=self.mirror_generator,
-                low_dim_position=hand_slice,
-            )
+        self.transforms = check_transforms("StageTrainer", transforms if transforms is not None else transforms_for(
+            config, self.bounds, self.voxel_size, cfg.proprio_dim, dist_utils.rank_seed(config.seed)))
         self.step = 0
         self.history: list[float] = []
 
@@ -270,8 +269,8 @@ class StageTrainer:
         # losses with random streams of their own (the instruction contrast) draw per rank
         losses = {f"loss_{i}": loss.trainer_state() for i, loss in enumerate(self.losses)
                   if hasattr(loss, "trainer_state")}
-        return dict(sampler=self.sampler.state_dict(), aug_generator=self.aug_generator.get_state(),
-                    mirror_generator=self.mirror_generator.get_state(), rng=_rng_state(), **losses)
+        return dict(sampler=self.sampler.state_dict(), rng=_rng_state(),
+                    transforms={t.state_key: t.state_dict() for t in self.transforms}, **losses)
 
     def state_dict(self) -> dict:
         """The resumable state (a collective call when distributed: every rank must call it)."""
@@ -311,9 +310,8 @@ class StageTrainer:
             )
         own = ranks[dist_utils.rank()]
         self.sampler.load_state_dict(own["sampler"])
-        self.aug_generator.set_state(own["aug_generator"])
-        if "mirror_generator" in own:  # checkpoints from before the mirror augmentation lack it
-            self.mirror_generator.set_state(own["mirror_generator"])
+        for t in self.transforms:
+            t.load_state_dict(_transform_state(own, t.state_key))
         _set_rng_state(own["rng"])
         for i, loss in enumerate(self.losses):
             if f"loss_{i}" in own and hasattr(loss, "load_trainer_state"):
@@ -355,10 +353,8 @@ class StageTrainer:
     # -- loop -----------------------------------------------------------------------------
     def train_step(self) -> dict:
         batch = to_policy_batch(self.sampler.sample(self.local_batch), self.bounds, self.voxel_size)
-        if self.mirror is not None:
-            batch = self.mirror(batch)
-        if self.augmentation is not None:
-            batch = self.augmentation(batch)
+        for transform in self.transforms:
+            batch = transform(batch)
         terms = {}
         for loss in self.losses:
             out = loss(batch)

@@ -25,64 +25,17 @@ from torch import Tensor
 
 from ..models.rotation import (
     DEFAULT_RESOLUTION,
-    bins_to_quaternion,
     normalize_quaternion,
     quaternion_multiply,
     quaternion_to_bins,
     yaw_quaternion,
 )
-from ..models.voxelizer import BoundsLike, as_bounds, point_to_voxel_index, points_in_bounds, voxel_index_to_point
+from ..models.voxelizer import BoundsLike, as_bounds, point_to_voxel_index, points_in_bounds
+from .base import GeneratorState
+from .pose import low_dim_with_position, position_slice, target_pose, yaw_matrix
 
 
-def yaw_matrix(angle: Tensor) -> Tensor:
-    """(B,) radians -> (B, 3, 3) rotations about z."""
-    c, s = torch.cos(angle), torch.sin(angle)
-    zeros, ones = torch.zeros_like(c), torch.ones_like(c)
-    return torch.stack([c, -s, zeros, s, c, zeros, zeros, zeros, ones], dim=-1).reshape(-1, 3, 3)
-
-
-def position_slice(owner: str, low_dim_position: Optional[tuple]) -> Optional[tuple]:
-    """``(start, stop)`` of a world-frame xyz inside ``low_dim``, checked; None stays None."""
-    if low_dim_position is None:
-        return None
-    start, stop = (int(i) for i in low_dim_position)
-    if stop - start != 3 or start < 0:
-        raise ValueError(f"{owner}: low_dim_position must span 3 values, got {low_dim_position!r}")
-    return start, stop
-
-
-def low_dim_with_position(owner: str, td: TensorDictBase, key: NestedKey, low_dim_position: tuple) -> Tensor:
-    """The batch's ``low_dim``, checked to hold the ``(start, stop)`` slice."""
-    if key not in td.keys(include_nested=True):
-        raise ValueError(f"{owner}: low_dim_position is set but {key!r} is missing")
-    low_dim = td.get(key)
-    if low_dim.shape[-1] < low_dim_position[1]:
-        raise ValueError(f"{owner}: {key!r} has {low_dim.shape[-1]} values, low_dim_position needs {low_dim_position[1]}")
-    return low_dim
-
-
-def target_pose(owner: str, td: TensorDictBase, action_key: tuple, bounds: Tensor, voxel_size: int,
-                resolution: float) -> tuple[Tensor, Tensor]:
-    """The batch's target position (B, 3) and wxyz quaternion (B, 4): the continuous ones
-    where the batch has them, else the centres of ``trans_idx`` and ``rot_idx``."""
-    keys = td.keys(include_nested=True)
-    key = lambda name: (*action_key, name)  # noqa: E731
-    if key("position") in keys:
-        position = td.get(key("position")).to(torch.float32)
-    elif key("trans_idx") in keys:
-        position = voxel_index_to_point(td.get(key("trans_idx")), bounds, voxel_size)
-    else:
-        raise ValueError(f"{owner}: missing key {key('position')} (or {key('trans_idx')})")
-    if key("quaternion") in keys:
-        quaternion = td.get(key("quaternion")).to(torch.float32)
-    elif key("rot_idx") in keys:
-        quaternion = bins_to_quaternion(td.get(key("rot_idx")), resolution)
-    else:
-        raise ValueError(f"{owner}: missing key {key('quaternion')} (or {key('rot_idx')})")
-    return position, quaternion
-
-
-class SE3Augmentation:
+class SE3Augmentation(GeneratorState):
     """Callable on a batch TensorDict (batch size (B,)); returns a new TensorDict.
 
     Args:
@@ -102,6 +55,8 @@ class SE3Augmentation:
     ``("action", "trans_idx")`` and ``("action", "rot_idx")``; writes back the moved
     points, position, quaternion, ``trans_idx`` and ``rot_idx``.
     """
+
+    state_key = "se3"
 
     def __init__(
         self,

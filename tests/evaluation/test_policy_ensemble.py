@@ -9,7 +9,7 @@ from imanip.evaluation.candidates import candidate_actions
 from imanip.evaluation.rollout import policy_action
 from imanip.files import DataFileError
 from imanip.models import VoxelPolicy, VoxelPolicyModule
-from imanip.models.ensemble import PolicyEnsemble, mixture_logits
+from imanip.evaluation.ensemble import PolicyEnsemble, mixture_logits
 from imanip.models.factory import build_policy, policy_state
 from imanip.models.policy import HEAD_TARGET_KEY
 from imanip.models.voxelizer import argmax_voxel
@@ -162,7 +162,7 @@ def test_an_ensemble_reaches_the_worker_processes_whole():
 
 def test_wrappers_are_not_saved_as_one_policy_and_have_their_own_digest(tmp_path):
     from imanip.experiment import policy_digest
-    from imanip.models.guidance import InstructionGuidance
+    from imanip.evaluation.guidance import InstructionGuidance
     from imanip.training.checkpoint import save_policy
 
     a, b = _member(0), _member(1)

@@ -11,9 +11,9 @@ from tensordict.nn import TensorDictModuleBase
 from imanip.data.batches import instruction_list
 from imanip.files import DataFileError
 from imanip.models import VoxelPolicy, VoxelPolicyModule
-from imanip.models.ensemble import PolicyEnsemble
+from imanip.evaluation.ensemble import PolicyEnsemble
 from imanip.models.factory import build_policy, policy_state
-from imanip.models.guidance import InstructionGuidance, instruction_sets, skill_instructions
+from imanip.evaluation.guidance import InstructionGuidance, instruction_sets, skill_instructions
 from imanip.models.policy import HEAD_TARGET_KEY
 from imanip.models.voxelizer import argmax_voxel
 

@@ -7,7 +7,7 @@ from tensordict import NonTensorStack, TensorDict
 
 from imanip.models import normalize_quaternion, point_to_voxel_index, quaternion_to_bins, quaternion_to_matrix
 from imanip.models.rotation import quaternion_to_euler_xyz
-from imanip.objectives.mirror import MirrorAugmentation, mirror_quaternion, nearer_twin, swap_words
+from imanip.transforms.mirror import MirrorAugmentation, mirror_quaternion, nearer_twin, swap_words
 
 V = 32
 M = torch.diag(torch.tensor([1.0, -1.0, 1.0]))

@@ -10,7 +10,7 @@ from imanip.models import (
     quaternion_to_bins,
     quaternion_to_matrix,
 )
-from imanip.objectives import SE3Augmentation
+from imanip.transforms import SE3Augmentation
 
 V = 32
 

@@ -24,11 +24,12 @@ from typing import Optional, Sequence
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 
-from .policy import HEAD_TARGET_KEY, VoxelPolicyModule
-from .voxelizer import argmax_voxel
+from ..files import DataFileError
+from ..models.policy import HEAD_TARGET_KEY, VoxelPolicyModule
+from ..models.voxelizer import argmax_voxel
+from ..models.wrapper import PolicyWrapper
 
 #: config fields the members must share: they fix what an action means
 #: (and where the heads read their features: callers take it from the first member)
@@ -48,7 +49,7 @@ def _plain(value):
     return tuple(value) if isinstance(value, (list, tuple)) else value
 
 
-class PolicyEnsemble(TensorDictModuleBase):
+class PolicyEnsemble(PolicyWrapper):
     """:class:`~imanip.models.policy.VoxelPolicyModule` members behind one module with its
     reads and writes (``("q", head)`` logits, ``"features"``).
 
@@ -57,6 +58,8 @@ class PolicyEnsemble(TensorDictModuleBase):
     ``features`` is the first member's, as distillation losses expect one network's.
     Evaluation only: training an ensemble means training its members.
     """
+
+    state_key = "ensemble"
 
     def __init__(self, members: Sequence[VoxelPolicyModule], names: Optional[Sequence[str]] = None):
         super().__init__()
@@ -91,6 +94,19 @@ class PolicyEnsemble(TensorDictModuleBase):
     @property
     def policy(self):
         return self.members[0].policy
+
+    def state(self, member_state) -> list:
+        return [member_state(m) for m in self.members]
+
+    @classmethod
+    def from_state(cls, state, build, source: str) -> "PolicyEnsemble":
+        if not isinstance(state, list) or len(state) < 2:
+            raise DataFileError(f"{source}: an ensemble state needs a list of at least two policy states")
+        members = [build(m, f"{source} (member {i})") for i, m in enumerate(state)]
+        try:
+            return cls(members)
+        except ValueError as exc:
+            raise DataFileError(f"{source}: {exc}") from None
 
     def train(self, mode: bool = True):
         if mode:

@@ -31,13 +31,14 @@ from typing import Mapping, Sequence
 
 import torch
 from tensordict import NonTensorStack, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
 from ..data.batches import instruction_list
+from ..files import DataFileError
+from ..models.policy import HEAD_TARGET_KEY
+from ..models.voxelizer import argmax_voxel
+from ..models.wrapper import PolicyWrapper
 from ..objectives.instruction_contrast import alternative_instructions
 from .ensemble import mixture_logits
-from .policy import HEAD_TARGET_KEY
-from .voxelizer import argmax_voxel
 
 
 def skill_instructions(skills: Sequence[str]) -> dict[str, list[str]]:
@@ -56,8 +57,8 @@ def instruction_sets(by_skill: Mapping[str, Sequence[str]]) -> dict[str, list[st
     return {t: sorted([t, *others]) for t, others in alternative_instructions(by_skill).items()}
 
 
-class InstructionGuidance(TensorDictModuleBase):
-    """``module`` (a policy or :class:`~imanip.models.ensemble.PolicyEnsemble`) with its
+class InstructionGuidance(PolicyWrapper):
+    """``module`` (a policy or :class:`~imanip.evaluation.ensemble.PolicyEnsemble`) with its
     translation heatmap guided by the instruction (module doc).
 
     Args:
@@ -68,6 +69,8 @@ class InstructionGuidance(TensorDictModuleBase):
         weight: how far the log-ratio moves the heatmap (0: unguided).
         plausibility: voxels below this share of the best voxel's probability cannot win.
     """
+
+    state_key = "guided"
 
     def __init__(self, module, instructions: Mapping[str, Sequence[str]], weight: float = 1.0,
                  plausibility: float = 0.1):
@@ -91,6 +94,24 @@ class InstructionGuidance(TensorDictModuleBase):
     @property
     def policy(self):
         return self.module.policy
+
+    def state(self, member_state) -> dict:
+        return dict(module=member_state(self.module), instructions={k: list(v) for k, v in self.instructions.items()},
+                    weight=self.weight, plausibility=self.plausibility)
+
+    @classmethod
+    def from_state(cls, state, build, source: str) -> "InstructionGuidance":
+        if not isinstance(state, dict) or any(k not in state for k in ("module", "instructions", "weight",
+                                                                       "plausibility")):
+            raise DataFileError(f"{source}: a guided policy state needs module, instructions, weight, plausibility")
+        if not isinstance(state["instructions"], dict) or not all(
+                isinstance(v, (list, tuple)) for v in state["instructions"].values()):
+            raise DataFileError(f"{source}: a guided policy state's instructions must map each skill to a list")
+        inner = build(state["module"], source)
+        try:
+            return cls(inner, state["instructions"], state["weight"], state["plausibility"])
+        except ValueError as exc:
+            raise DataFileError(f"{source}: {exc}") from None
 
     def train(self, mode: bool = True):
         if mode:

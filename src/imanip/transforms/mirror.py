@@ -34,7 +34,8 @@ from tensordict.utils import NestedKey
 from ..data.batches import instruction_list
 from ..models.rotation import DEFAULT_RESOLUTION, normalize_quaternion, quaternion_multiply, quaternion_to_bins
 from ..models.voxelizer import BoundsLike, as_bounds, point_to_voxel_index
-from .augmentation import low_dim_with_position, position_slice, target_pose
+from .base import GeneratorState
+from .pose import low_dim_with_position, position_slice, target_pose
 
 DEFAULT_SWAPS = (("left", "right"),)
 
@@ -65,7 +66,7 @@ def swap_words(text: str, swaps: Sequence[tuple[str, str]] = DEFAULT_SWAPS) -> s
     return pattern.sub(lambda m: table[m.group(0).lower()], text)
 
 
-class MirrorAugmentation:
+class MirrorAugmentation(GeneratorState):
     """Callable on a policy batch (:func:`~imanip.data.batches.to_policy_batch`'s layout);
     returns a new TensorDict.
 
@@ -84,6 +85,8 @@ class MirrorAugmentation:
     "position")`` / ``"quaternion"``, else the centres of ``trans_idx`` / ``rot_idx``);
     writes them back with ``trans_idx`` and ``rot_idx`` recomputed.
     """
+
+    state_key = "mirror"
 
     def __init__(self, bounds: BoundsLike, voxel_size: int, *, probability: float = 0.5,
                  swaps: Sequence[tuple[str, str]] = DEFAULT_SWAPS, symmetry_axis=(0.0, 0.0, 1.0),
