@@ -28,6 +28,8 @@ and prints, one JSON object per line:
 
 Demos are recorded once into ``--data-dir`` (the experiments' cache layout) unless
 ``--data`` names dataset folders. ``--set key=value`` overrides a ``PolicyConfig`` field
+(the configuration tree's ``policy.key``; ``--set train.key=value`` any ``TrainConfig`` field
+its flags leave, e.g. ``train.min_lr_fraction``, ``train.low_dim_position``)
 (``--set conv_norm=none --set proprio_to_heads=false --set head_norm=false --set
 local_features=false --set language_film=false`` is PerAct's own architecture; ``--max-yaw-deg 45`` its yaw
 augmentation). ``--mirror P`` reflects that share of the samples left-to-right with the
@@ -66,6 +68,35 @@ def parse_value(text: str):
     from imanip.config_tree import parse_number
 
     return parse_number(text)
+
+
+#: the TrainConfig fields this script's flags set (``--set train.NAME`` refuses them, naming the flag)
+TRAIN_FLAGS = {
+    "steps": "--steps", "batch_size": "--batch-size", "lr": "--lr", "weight_decay": "--weight-decay",
+    "optimizer": "--optimizer", "warmup_steps": "--warmup", "schedule": "--schedule", "grad_clip": "--grad-clip",
+    "augment": "--no-augment", "max_yaw_deg": "--max-yaw-deg", "translation_fraction": "--translation-fraction",
+    "seed": "--seed", "ema_decay": "--ema", "mirror": "--mirror", "trans_sigma": "--trans-sigma",
+    "rot_sigma": "--rot-sigma", "checkpoint_every": "--checkpoint-every", "progress": "(its JSON lines)",
+}
+
+
+def tree_overrides(pairs) -> tuple[dict, dict]:
+    """``--set`` pairs -> (TrainConfig options, PolicyConfig options): ``train.NAME=V`` and
+    ``policy.NAME=V`` as the configuration tree types them (:mod:`imanip.config_tree`, what
+    ``imanip train --set`` reads); a plain ``NAME=V`` is a PolicyConfig field (this script's
+    shorthand)."""
+    from imanip.config_tree import stage_options
+
+    dotted = [p for p in pairs if "." in p.partition("=")[0]]
+    try:
+        train, policy = stage_options(dotted, {"train": TRAIN_FLAGS, "policy": {"size": "--config"}}, "learning.py")
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
+    plain = policy_overrides([p for p in pairs if p not in dotted])
+    twice = sorted(set(plain) & set(policy))
+    if twice:
+        raise SystemExit(f"learning.py: --set {twice[0]} and --set policy.{twice[0]} both given")
+    return train, dict(policy, **plain)
 
 
 def policy_overrides(pairs) -> dict:
@@ -244,17 +275,26 @@ def main(argv=None) -> int:
     from imanip.training.stage import build_stage
     from imanip.training.trainer import TrainConfig
 
-    overrides = policy_overrides(args.overrides)
-    train_sets, held_sets = load_sets(args)
+    train_options, overrides = tree_overrides(args.overrides)
+    try:
+        cfg = TrainConfig(
+            steps=args.steps, batch_size=args.batch_size, lr=args.lr, weight_decay=args.weight_decay,
+            optimizer=args.optimizer, warmup_steps=args.warmup, schedule=args.schedule, grad_clip=args.grad_clip or None,
+            augment=not args.no_augment, max_yaw_deg=args.max_yaw_deg, translation_fraction=args.translation_fraction,
+            seed=args.seed, progress=False, checkpoint_every=0, ema_decay=args.ema,
+            mirror=args.mirror, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma, **train_options,
+        )
+        from imanip.models.factory import SIZES
+
+        SIZES[args.config](**overrides).validate()  # the policy's settings, before any demo is recorded
+    except (TypeError, ValueError) as exc:
+        raise SystemExit(f"learning.py: {exc}") from None
+    try:
+        train_sets, held_sets = load_sets(args)
+    except (FileNotFoundError, ValueError) as exc:  # DataFileError is a ValueError
+        raise SystemExit(f"learning.py: {exc}") from None
     bounds = train_sets[0].meta["bounds"]
     module = make_policy(args.config, bounds, args.seed, datasets=train_sets, **overrides)
-    cfg = TrainConfig(
-        steps=args.steps, batch_size=args.batch_size, lr=args.lr, weight_decay=args.weight_decay,
-        optimizer=args.optimizer, warmup_steps=args.warmup, schedule=args.schedule, grad_clip=args.grad_clip or None,
-        augment=not args.no_augment, max_yaw_deg=args.max_yaw_deg, translation_fraction=args.translation_fraction,
-        seed=args.seed, progress=False, checkpoint_every=0, ema_decay=args.ema,
-        mirror=args.mirror, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma,
-    )
     curve, evals = [], []
     extra = []
     if args.instruction_contrast:
@@ -293,7 +333,7 @@ def main(argv=None) -> int:
     print(json.dumps(dict(
         skills=[d.skill for d in train_sets], train_samples=sum(len(d) for d in train_sets),
         heldout_samples=sum(len(d) for d in held_sets), params=sum(p.numel() for p in module.parameters()),
-        threads=torch.get_num_threads(), config=dataclasses.asdict(module.policy.config),
+        threads=torch.get_num_threads(), config=dataclasses.asdict(module.policy.config), train=dataclasses.asdict(cfg),
     )), flush=True)
 
     def evaluate(step):

@@ -233,7 +233,7 @@ def _cmd_import(args) -> int:
 def _cmd_replay(args) -> int:
     from .data.dataset import KeyframeDataset
     from .doctor import SimulatorUnavailable
-    from .evaluation.replay import replay_dataset
+    from .evaluation.demo_replay import replay_dataset
 
     rows = []
     for path in args.data:

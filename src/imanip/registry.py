@@ -20,8 +20,9 @@ DEFAULT_SUITE_PACKAGE = "imanip_envs"
 
 
 @dataclass
-class SkillSuite:
-    """What the library needs of a suite package."""
+class SkillPackage:
+    """The installed skill package: what the library needs of it (its skills' classes and
+    environment ids, and the suites it declares, each a :class:`~imanip.suite.Suite`)."""
 
     package: str
     #: skill name -> its SkillEnv class
@@ -50,10 +51,10 @@ class SkillSuite:
             raise ValueError(f"{what} {unknown} are not in the suite; known: {sorted(self.classes)}")
 
 
-_current: Optional[SkillSuite] = None
+_current: Optional[SkillPackage] = None
 
 
-def use_suite(package: str = DEFAULT_SUITE_PACKAGE) -> SkillSuite:
+def use_suite(package: str = DEFAULT_SUITE_PACKAGE) -> SkillPackage:
     """Import a suite package (registering its tasks) and make it the library's suite."""
     global _current
     try:
@@ -67,10 +68,10 @@ def use_suite(package: str = DEFAULT_SUITE_PACKAGE) -> SkillSuite:
         suites = dict(importlib.import_module(f"{package}.suites").SUITES)
     except (ImportError, AttributeError):
         suites = {}
-    _current = SkillSuite(package, dict(module.SKILLS), dict(module.ENV_IDS), suites)
+    _current = SkillPackage(package, dict(module.SKILLS), dict(module.ENV_IDS), suites)
     return _current
 
 
-def skills() -> SkillSuite:
+def skills() -> SkillPackage:
     """The registered suite (the default package, loaded once, when none was registered)."""
     return _current if _current is not None else use_suite()

@@ -63,6 +63,21 @@ def test_unknown_policy_field_is_named():
         conv_norm=None, head_norm=False, voxel_size=16)
 
 
+def test_the_tree_keys_reach_every_train_field_its_flags_leave(tmp_path):
+    bench = _bench()
+    train, policy = bench.tree_overrides(["train.min_lr_fraction=0.1", "policy.conv_norm=group", "head_norm=false"])
+    assert train == {"min_lr_fraction": 0.1} and policy == {"conv_norm": "group", "head_norm": False}
+    with pytest.raises(SystemExit, match=r"--set train.lr: use --lr"):
+        bench.tree_overrides(["train.lr=1e-3"])
+    with pytest.raises(SystemExit, match=r"unknown key; train.\* takes"):
+        bench.tree_overrides(["train.learning_rate=1e-3"])
+    with pytest.raises(SystemExit, match="both given"):
+        bench.tree_overrides(["policy.head_norm=true", "head_norm=false"])
+    # a bad value stops the run before any demo is read or recorded
+    with pytest.raises(SystemExit, match=r"learning.py: TrainConfig: .*min_lr_fraction in \[0, 1\], got 100, 2.0"):
+        bench.main(["--data", str(tmp_path / "absent"), "--set", "train.min_lr_fraction=2"])
+
+
 @pytest.mark.slow
 def test_ema_evaluates_and_saves_the_average_beside_the_raw_weights(tmp_path, capsys):
     from imanip.training import load_policy

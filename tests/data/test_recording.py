@@ -91,7 +91,7 @@ def test_stored_first_frame_is_the_reset_observation(recorded):
 def test_labels_are_the_experts_commands_and_replay_solves_every_demo(recorded):
     """Executing a demo's keyframe labels open loop, on its own seed, solves its task."""
     from imanip.data.dataset import KeyframeDataset
-    from imanip.evaluation.replay import episode_actions, replay_dataset
+    from imanip.evaluation.demo_replay import episode_actions, replay_dataset
 
     path, _, meta, _ = recorded
     assert meta["keyframe_source"] == "waypoints"

@@ -141,3 +141,14 @@ def test_offset_loss_is_zero_at_the_true_offset_and_trains_the_head():
     assert KeyframeActionLoss(OracleActor(16))(td.clone())["loss_offset"].item() == 0.0
     with pytest.raises(ValueError, match="position"):
         KeyframeActionLoss(module)(td.exclude(("action", "position")))
+
+
+def test_renaming_the_loss_target_moves_the_policys_teacher_forcing_with_it():
+    from imanip.models import VoxelPolicy, VoxelPolicyModule
+    from model_helpers import tiny_config
+
+    module = VoxelPolicyModule(VoxelPolicy(tiny_config()))
+    loss = KeyframeActionLoss(module)
+    assert module.teacher_key == ("action", "trans_idx")
+    loss.set_keys(trans_idx=("target", "voxel"))
+    assert module.teacher_key == ("target", "voxel") and ("target", "voxel") in loss.in_keys

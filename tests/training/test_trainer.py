@@ -127,3 +127,14 @@ def test_a_resumed_trainer_restores_its_losses_state(tmp_path):
     assert first.losses[1].calls == 2
     again = trainer()
     assert again.try_resume() and again.losses[1].calls == 2
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("lr", 0.0, "lr must be > 0"), ("min_lr_fraction", 1.5, r"min_lr_fraction in \[0, 1\]"),
+    ("grad_clip", 0.0, "grad_clip must be > 0 or None"), ("warmup_steps", -1, "warmup_steps must be >= 0"),
+    ("translation_fraction", -0.1, "translation_fraction and max_yaw_deg must be >= 0"),
+    ("log_every", 0, "log_every must be >= 1"),
+])
+def test_the_train_config_checks_each_field_it_owns(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        TrainConfig(**{field: value})

@@ -15,7 +15,7 @@ the target voxel is recomputed from the continuous keyframe position.
 
 from __future__ import annotations
 
-from typing import Optional, Protocol, Sequence, runtime_checkable
+from typing import Iterator, Optional, Protocol, Sequence, runtime_checkable
 
 import torch
 from tensordict import NonTensorStack, TensorDict, TensorDictBase
@@ -93,6 +93,17 @@ def to_policy_batch(samples: TensorDictBase, bounds, voxel_size: int,
         if key in samples.keys():
             out.set(key, samples.get(key))
     return out
+
+
+def dataset_batches(dataset, bounds, voxel_size: int, batch_size: int) -> Iterator[tuple[TensorDict, TensorDict]]:
+    """A :class:`~imanip.data.dataset.KeyframeDataset` in order, ``batch_size`` rows at a time:
+    ``(rows, batch)``, the rows read into memory and the batch in the policy's layout with
+    their episodes' own instructions (what every offline measurement walks)."""
+    if batch_size < 1:
+        raise ValueError(f"dataset_batches: batch_size must be >= 1, got {batch_size}")
+    for lo in range(0, len(dataset), batch_size):
+        rows = in_memory(dataset.data[lo: lo + batch_size])
+        yield rows, to_policy_batch(rows, bounds, voxel_size, dataset.instructions_for(rows.get("episode")))
 
 
 def instruction_list(samples: TensorDictBase, key="instruction") -> list[str]:

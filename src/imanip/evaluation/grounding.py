@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import torch
 
-from ..data.batches import to_policy_batch
+from ..data.batches import dataset_batches, instruction_list, to_policy_batch
 from ..models.actions import decode_action
 
 
@@ -40,10 +40,8 @@ def instruction_sensitivity(module, dataset, batch: int = 16) -> dict:
     was_training = module.training
     module.eval()
     moved = n = first = first_hits = 0
-    for lo in range(0, len(dataset), batch):
-        rows = dataset.data[lo : lo + batch]
-        own = dataset.instructions_for(rows.get("episode"))
-        td = to_policy_batch(rows, cfg.scene_bounds, cfg.voxel_size, own)
+    for rows, td in dataset_batches(dataset, cfg.scene_bounds, cfg.voxel_size, batch):
+        own = instruction_list(td)
         module(td)
         pred = decode_action(td, cfg.scene_bounds, cfg.rotation_resolution)["trans_idx"]
         target = td.get(("action", "trans_idx"))

@@ -12,7 +12,7 @@ from typing import Mapping
 
 import torch
 
-from ..data.batches import to_policy_batch
+from ..data.batches import dataset_batches
 from ..models.actions import decode_action
 from ..observation import TCP_SLICE
 
@@ -36,9 +36,7 @@ def action_match(module, dataset, batch: int = 8) -> dict:
     err, n = 0.0, len(dataset)
     voxel = (cfg.scene_bounds[3] - cfg.scene_bounds[0]) / cfg.voxel_size
     away = stays = 0
-    for lo in range(0, n, batch):
-        rows = dataset.data[lo : lo + batch]
-        td = to_policy_batch(rows, cfg.scene_bounds, cfg.voxel_size, dataset.instructions_for(rows.get("episode")))
+    for rows, td in dataset_batches(dataset, cfg.scene_bounds, cfg.voxel_size, batch):
         module(td)
         pred = decode_action(td, cfg.scene_bounds, cfg.rotation_resolution)
         target = td.get("action")

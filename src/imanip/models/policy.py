@@ -456,7 +456,9 @@ class VoxelPolicyModule(TensorDictModuleBase):
     * optional :data:`HEAD_TARGET_KEY` (B, 3) voxel indices: with ``local_features`` the
       rotation, gripper and collision heads read the features there instead of at the
       heatmap's argmax, in any mode (ranking alternative keyframes at evaluation). In
-      training mode ``("action", "trans_idx")`` plays that role (teacher forcing).
+      training mode the target voxel ``teacher_key`` (``("action", "trans_idx")``, the
+      action loss's ``trans_idx`` key, which its ``set_keys`` keeps in step) plays that
+      role (teacher forcing).
 
     ``"skill"`` is not read: all learned prompts are used for every sample.
 
@@ -477,9 +479,11 @@ class VoxelPolicyModule(TensorDictModuleBase):
         point_mask_key=("obs", "point_mask"),
         out_prefix="q",
         features_key="features",
+        teacher_key=("action", "trans_idx"),
     ):
         super().__init__()
         self.policy = policy
+        self.teacher_key = teacher_key
         self.points_key, self.colors_key, self.low_dim_key = points_key, colors_key, low_dim_key
         self.instruction_key, self.point_mask_key = instruction_key, point_mask_key
         self.in_keys = [points_key, colors_key, low_dim_key, instruction_key]
@@ -554,8 +558,8 @@ class VoxelPolicyModule(TensorDictModuleBase):
         if self.policy.config.local_features:
             if HEAD_TARGET_KEY in td.keys(True):
                 target = td.get(HEAD_TARGET_KEY)
-            elif self.training and ("action", "trans_idx") in td.keys(True):
-                target = td.get(("action", "trans_idx"))
+            elif self.training and self.teacher_key in td.keys(True):
+                target = td.get(self.teacher_key)
             if target is not None and unbatched:
                 target = target.unsqueeze(0)
         out = (self._runner or self.policy)(points, colors, low_dim, texts, mask, target)

@@ -13,6 +13,7 @@ from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from ..models.policy import VoxelPolicyModule
 from ..models.voxelizer import flat_voxel_index, gather_voxels, voxel_offset
 from .soft_targets import check_sigma, circular_bin_target, voxel_target
 
@@ -136,6 +137,9 @@ class KeyframeActionLoss(LossModule):
     def set_keys(self, **kwargs) -> None:
         super().set_keys(**kwargs)
         self._in_keys = None
+        # the policy's teacher forcing reads the same target voxel the loss compares against
+        if isinstance(self.__dict__.get("actor_network", self._modules.get("actor_network")), VoxelPolicyModule):
+            self.actor_network.teacher_key = self.tensor_keys.trans_idx
 
     def _target(self, td: TensorDictBase, key, shape) -> torch.Tensor:
         if key not in td.keys(include_nested=True):

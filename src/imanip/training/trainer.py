@@ -88,6 +88,19 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: schedule must be cosine or constant, got {self.schedule!r}")
         if not 0.0 <= self.mirror <= 1.0:
             raise ValueError(f"TrainConfig: mirror is a probability in [0, 1], got {self.mirror!r}")
+        if not self.lr > 0 or self.weight_decay < 0:
+            raise ValueError(f"TrainConfig: lr must be > 0 and weight_decay >= 0, got {self.lr!r}, {self.weight_decay!r}")
+        if self.warmup_steps < 0 or not 0.0 <= self.min_lr_fraction <= 1.0:
+            raise ValueError(f"TrainConfig: warmup_steps must be >= 0 and min_lr_fraction in [0, 1], "
+                             f"got {self.warmup_steps!r}, {self.min_lr_fraction!r}")
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ValueError(f"TrainConfig: grad_clip must be > 0 or None, got {self.grad_clip!r}")
+        if self.translation_fraction < 0 or self.max_yaw_deg < 0:
+            raise ValueError(f"TrainConfig: translation_fraction and max_yaw_deg must be >= 0, "
+                             f"got {self.translation_fraction!r}, {self.max_yaw_deg!r}")
+        if self.log_every < 1 or self.checkpoint_every < 0:
+            raise ValueError(f"TrainConfig: log_every must be >= 1 and checkpoint_every >= 0, "
+                             f"got {self.log_every!r}, {self.checkpoint_every!r}")
         for key in ("trans_sigma", "rot_sigma"):
             check_sigma(getattr(self, key), f"TrainConfig: {key}")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:

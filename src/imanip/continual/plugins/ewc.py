@@ -44,10 +44,10 @@ class EWC(Plugin):
             return to_policy_batch(source.sample(ctx.train.batch_size), c.scene_bounds, c.voxel_size)
 
         fisher = estimate_fisher(ctx.module, KeyframeActionLoss(ctx.module), draw, self.fisher_batches)
-        for n, p in ctx.module.named_parameters():
-            if n in fisher:
-                self.fisher[n] = self.fisher[n] + fisher[n] if n in self.fisher else fisher[n]
-                self.anchor[n] = p.detach().clone()
+        # the penalty owns the accumulation: sum the stages' Fishers, anchor the weights now
+        penalty = EWCPenalty(ctx.module, self.ewc_weight, fisher=self.fisher, anchor=self.anchor)
+        penalty.consolidate(fisher)
+        self.fisher, self.anchor = penalty.fisher, penalty.anchor
 
     def save(self, run_dir: Path, completed: int) -> dict:
         return dict(fisher=self.fisher, anchor=self.anchor)

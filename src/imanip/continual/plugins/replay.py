@@ -24,8 +24,7 @@ from typing import ClassVar, Optional
 import torch
 
 from ... import distributed as dist_utils
-from ...data.batches import MixedBatches, to_policy_batch
-from ...data.columns import in_memory
+from ...data.batches import MixedBatches, dataset_batches
 from ...data.memory import ReplayMemory
 from ...data.sampling import KeyframeSampler
 from ...data.selectors import SELECTORS, SampleStats, make_selector
@@ -143,9 +142,7 @@ def sample_stats(module, dataset, batch_size: int = 8, needs: tuple = ("loss", "
     cfg = module.policy.config
     module.eval()
     losses, feats = [], []
-    for lo in range(0, len(dataset), batch_size):
-        rows = in_memory(dataset.data[lo : lo + batch_size])
-        batch = to_policy_batch(rows, cfg.scene_bounds, cfg.voxel_size, dataset.instructions_for(rows.get("episode")))
+    for _, batch in dataset_batches(dataset, cfg.scene_bounds, cfg.voxel_size, batch_size):
         if "features" in needs:
             feats.append(module(batch.clone()).get("features").float())
         if "loss" in needs:
