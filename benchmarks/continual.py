@@ -151,7 +151,7 @@ def main(argv=None) -> int:
     from imanip.continual.probe import StageProbe
     from imanip.evaluation import evaluate_skills
     from imanip.evaluation.cache import outputs_fingerprint
-    from imanip.experiment import prepare_datasets
+    from imanip.data.demo_cache import prepare_datasets
     from imanip.registry import skills as registered
     from imanip.training.checkpoint import load_policy, save_policy
     from imanip.training.trainer import TrainConfig

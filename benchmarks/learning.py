@@ -120,7 +120,7 @@ def policy_overrides(pairs) -> dict:
 def load_sets(args):
     from imanip.data.dataset import KeyframeDataset
     from imanip.data.recovery import recovery_config
-    from imanip.experiment import prepare_datasets
+    from imanip.data.demo_cache import prepare_datasets
 
     if args.data:
         train = [KeyframeDataset.load(d) for d in args.data]

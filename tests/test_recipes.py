@@ -71,7 +71,7 @@ def test_quickstart_smoke_end_to_end(simulator, tmp_path):
 
 
 def test_policy_digest_tells_policies_apart():
-    from imanip.experiment import policy_digest
+    from imanip.models.digest import policy_digest
     from imanip.models.factory import make_policy
 
     a, b = make_policy("cpu", seed=0), make_policy("cpu", seed=0)

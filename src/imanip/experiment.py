@@ -7,9 +7,7 @@ when several runs were made.
 
 from __future__ import annotations
 
-import json
 import os
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -18,180 +16,17 @@ from . import distributed as dist_utils
 from .continual import ContinualLearner, LearnerConfig, Scenario
 from .continual.methods import preset
 from .continual.plugins import PLUGINS
-from .data.dataset import KeyframeDataset, LEGACY_BUFFER
-from .data.recording import record_skill
+from .console import log
+from .data.demo_cache import prepare_datasets
 from .data.recovery import recovery_config
-from .evaluation import evaluate_skills
-from .evaluation.video import read_video
+from .evaluation.simulator import sim_evaluator
+from .loggers import make_logger
 from .files import atomic_write_json, atomic_write_text, claim_output, load_tensors, read_json
 from .registry import skills
 from .report.compare import compare_runs, comparison_table
 from .report.plots import write_plots
 from .report.tables import markdown_report, success_table
 from .suite import Suite
-
-
-def log(msg: str) -> None:
-    print(f"[imanip] {msg}", file=sys.stderr, flush=True)
-
-
-def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, keyframes: str = "waypoints",
-                     variations_per_scene: int = 1, recovery=None, variation_order: str = "drawn",
-                     workers: int = 1) -> dict:
-    """Record ``demos`` demos per skill once; later calls load them from ``data_dir``.
-    ``variations_per_scene`` > 1 records each scene in that many variations, ``recovery``
-    (a :class:`~imanip.data.recovery.RecoveryConfig`) adds recovery samples,
-    ``variation_order="cycled"`` names variation ``seed % count`` in each scene
-    (:func:`~imanip.data.recording.record_skill`); each in a folder of its own. ``workers``
-    processes attempt seeds side by side (the same demos are kept)."""
-
-    out = {}
-    for skill in skills:
-        # Datasets from before keyframe sources existed were labelled by the heuristic.
-        suffix = "" if keyframes == "waypoints" else f"_{keyframes}"
-        paired = "" if variations_per_scene == 1 else f"_{variations_per_scene}perscene"
-        detours = "" if recovery is None else f"_recovery{recovery.per_keyframe}"
-        order = "" if variation_order == "drawn" else f"_{variation_order}"
-        path = Path(data_dir) / f"{skill}_{demos}demos{paired}{detours}{order}_seed{seed}{suffix}"
-        if (path / "meta.json").is_file():
-            if (path / LEGACY_BUFFER).is_dir():
-                # Our own cache in the pickled layout older versions wrote: record it anew.
-                log(f"{path} was recorded in the older TorchRL-buffer layout: re-recording")
-            else:
-                ds = KeyframeDataset.load(path)
-                if ds.meta.get("keyframe_source", "heuristic") == keyframes:
-                    log(f"demos of {skill}: {path.resolve()} ({len(ds)} samples, cached)")
-                    out[skill] = ds
-                    continue
-                log(f"{path} holds {ds.meta.get('keyframe_source', 'heuristic')} keyframes, not {keyframes}: "
-                    "re-recording")
-        log(f"recording {demos} demos of {skill} -> {path}")
-        samples, meta, stats = record_skill(skill, demos, seed=seed, keyframes=keyframes,
-                                            variations_per_scene=variations_per_scene, recovery=recovery,
-                                            variation_order=variation_order, workers=workers)
-        KeyframeDataset(samples, meta).save(path, overwrite=True)
-        log(f"  {json.dumps(stats.summary())}")
-        out[skill] = KeyframeDataset.load(path)
-    return out
-
-
-def policy_digest(module) -> str:
-    """A fingerprint of what rebuilds a policy (:func:`~imanip.models.factory.policy_state`:
-    config, growth and weights, or an evaluation wrapper's members and settings); equal
-    digests: the same policy."""
-    import hashlib
-
-    import torch
-
-    from .models.factory import policy_state
-
-    h = hashlib.sha1()
-
-    def feed(value):
-        if torch.is_tensor(value):
-            # Raw bytes (any dtype, bfloat16 included).
-            h.update(value.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
-        elif isinstance(value, dict):
-            for key in sorted(value):
-                h.update(f"<{key}>".encode())
-                feed(value[key])
-        elif isinstance(value, (list, tuple)):
-            h.update(b"[")
-            for item in value:
-                feed(item)
-            h.update(b"]")
-        else:
-            h.update(json.dumps(value).encode())
-
-    feed(policy_state(module))
-    return h.hexdigest()
-
-
-def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: int = 0, candidates: int = 1,
-                  cache_dir=None, log=None):
-    """Closed-loop results per skill, as :func:`~imanip.evaluation.evaluate_skills` gives
-    them (rate and per-episode lists). Results are remembered per (policy outputs, skill):
-    the seeds are fixed, so a second evaluation would repeat the first exactly, and methods
-    that start from the same base policy, or grow it without changing what it answers
-    (:func:`~imanip.evaluation.cache.outputs_fingerprint`), evaluate each stage once.
-
-    ``cache_dir``: keep them in that folder (:class:`~imanip.evaluation.cache.EvalCache`)
-    rather than in this process only, so later processes (another method, a resumed run)
-    read them; ``log`` (this module's by default) names each result read from there.
-
-    ``videos``: film that many episodes per skill per stage into ``RUN/videos/stage_<t>/``
-    and send them to the run's logger (the learner passes ``stage``, ``out``, ``logger``)."""
-    from tqdm import tqdm
-
-    from .evaluation.cache import EvalCache, outputs_fingerprint
-
-    say = log if log is not None else globals()["log"]  # the parameter hides the module's log
-    memory: dict = {}
-    disk = EvalCache(cache_dir, log=say) if cache_dir is not None else None
-    settings = dict(max_keyframes=max_keyframes, candidates=candidates)
-
-    def lookup(fingerprint, skill):
-        if (fingerprint, skill) in memory:
-            return memory[(fingerprint, skill)]
-        if disk is None:
-            return None
-        found = disk.get(fingerprint, skill, episodes, **settings)
-        if found is not None:
-            say(f"evaluation cache: {skill} from {disk.path(fingerprint, skill, episodes, **settings)}")
-            memory[(fingerprint, skill)] = found
-        return found
-
-    def evaluate(module, skills, stage=None, out=None, logger=None):
-        fingerprints = {s: outputs_fingerprint(module, s) for s in skills}
-        filming = bool(videos) and out is not None and stage is not None
-        # A cached result has no video: film again rather than skip the stage's videos.
-        known = {} if filming else {s: lookup(fingerprints[s], s) for s in skills}
-        known = {s: r for s, r in known.items() if r is not None}
-        todo = [s for s in skills if s not in known]
-        if not todo:
-            return known
-        bar = tqdm(total=episodes * len(todo), desc="evaluate", unit="ep", leave=False, file=sys.stderr)
-        done = {}
-
-        def progress(skill, n, ok):
-            done[skill] = n
-            bar.n = sum(done.values())
-            bar.set_postfix(skill=skill, ok=ok)
-            bar.refresh()
-
-        try:
-            res = evaluate_skills(module, todo, episodes, max_keyframes=max_keyframes, progress=progress, workers=workers,
-                                  candidates=candidates,
-                                  video_dir=str(Path(out) / "videos" / f"stage_{stage}") if filming else None,
-                                  videos=int(videos) if filming else None)
-        finally:
-            bar.close()
-        if filming and logger is not None and hasattr(logger, "log_video"):
-            for s in todo:
-                for k, path in enumerate(res[s].get("videos", [])):
-                    logger.log_video(f"video/{s}_{k}", read_video(path)[None], step=int(stage))
-        for s in todo:
-            kept = {k: v for k, v in res[s].items() if k != "videos"}
-            memory[(fingerprints[s], s)] = kept
-            if disk is not None:
-                disk.put(fingerprints[s], s, episodes, kept, **settings)
-        # Rates with their episodes: the learner keeps the per-episode outcomes.
-        return {s: known[s] if s in known else res[s] for s in skills}
-
-    return evaluate
-
-
-def make_logger(kind: str, out: Path, name: str):
-    if kind in ("", "none"):
-        return None
-    from torchrl.record.loggers import get_logger
-
-    if kind not in ("csv", "tensorboard", "wandb"):
-        raise ValueError(f"logger must be csv, tensorboard, wandb or none, got {kind!r}")
-    try:
-        return get_logger(kind, logger_name=str(out / "logs"), experiment_name=name)
-    except ImportError as exc:
-        raise ValueError(f"logger {kind!r} is not installed ({exc}); pip install 'imanip[logging]'") from exc
 
 
 def method_from(cfg, name: str):

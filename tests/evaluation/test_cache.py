@@ -7,7 +7,8 @@ import pytest
 import torch
 
 import imanip.evaluation.cache as cache_module
-import imanip.experiment as experiment
+import imanip.evaluation.simulator as simulator
+from imanip.models.digest import policy_digest
 from imanip.evaluation import EVAL_SEED_BASE
 from imanip.evaluation.cache import EvalCache, outputs_fingerprint
 from imanip.experiment_config import EXPERIMENT_KEYS, ExperimentConfig
@@ -52,11 +53,11 @@ def test_the_fingerprint_is_stable_across_calls_and_a_save_load_round_trip(tmp_p
 
 def test_a_weight_that_matters_changes_the_fingerprint_and_growth_that_does_not_keeps_it():
     module = tiny_policy()
-    before, digest = outputs_fingerprint(module, SKILL), experiment.policy_digest(module)
+    before, digest = outputs_fingerprint(module, SKILL), policy_digest(module)
     module.add_prompts(["new_skill"])
     module.extend(4)
     module.policy.add_heads({SKILL: skill_instructions([SKILL])[SKILL]})
-    assert experiment.policy_digest(module) != digest, "growth changed the weights"
+    assert policy_digest(module) != digest, "growth changed the weights"
     assert outputs_fingerprint(module, SKILL) == before, "growth leaves the answers bit-identical"
     with torch.no_grad():
         next(module.policy.decoder.parameters()).add_(0.01)
@@ -69,7 +70,7 @@ def test_a_weight_that_matters_changes_the_fingerprint_and_growth_that_does_not_
 
 def test_evaluation_wrappers_are_fingerprinted_by_what_rebuilds_them():
     ensemble = PolicyEnsemble([tiny_policy(0), tiny_policy(1)])
-    assert outputs_fingerprint(ensemble, SKILL) == f"weights:{experiment.policy_digest(ensemble)}"
+    assert outputs_fingerprint(ensemble, SKILL) == f"weights:{policy_digest(ensemble)}"
 
 
 def test_a_stored_result_is_read_back_only_for_the_same_question(tmp_path, monkeypatch):
@@ -123,17 +124,17 @@ def fake_episodes(monkeypatch):
         out = {s: dict(result(episodes, success=0.5 if s == SKILL else 1.0), videos=[]) for s in skills}
         return dict(out, _seconds=1.0)
 
-    monkeypatch.setattr(experiment, "evaluate_skills", evaluate_skills)
+    monkeypatch.setattr(simulator, "evaluate_skills", evaluate_skills)
     return calls
 
 
 def test_a_skill_is_evaluated_once_across_evaluators_sharing_a_folder(tmp_path, fake_episodes):
     said = []
     module = tiny_policy()
-    first = experiment.sim_evaluator(2, cache_dir=tmp_path, log=said.append)(module, [SKILL])
+    first = simulator.sim_evaluator(2, cache_dir=tmp_path, log=said.append)(module, [SKILL])
     assert fake_episodes == [[SKILL]] and first[SKILL]["per_episode"] == [True, False]
     module.add_prompts(["new_skill"])  # a later stage's growth, before it trained anything
-    again = experiment.sim_evaluator(2, cache_dir=tmp_path, log=said.append)(module, [SKILL, OTHER])
+    again = simulator.sim_evaluator(2, cache_dir=tmp_path, log=said.append)(module, [SKILL, OTHER])
     assert fake_episodes == [[SKILL], [OTHER]], "the stored skill is read, the other one evaluated"
     assert again[SKILL] == {k: v for k, v in first[SKILL].items() if k != "videos"}
     assert again[OTHER]["success"] == 1.0 and again[OTHER]["per_episode_seed"] == [EVAL_SEED_BASE, EVAL_SEED_BASE + 1]
@@ -144,18 +145,18 @@ def test_a_skill_is_evaluated_once_across_evaluators_sharing_a_folder(tmp_path, 
 
 def test_without_a_folder_results_are_remembered_in_the_process_only(tmp_path, fake_episodes):
     module = tiny_policy()
-    evaluate = experiment.sim_evaluator(2)
+    evaluate = simulator.sim_evaluator(2)
     evaluate(module, [SKILL])
     module.extend(4)
     assert evaluate(module, [SKILL])[SKILL]["success"] == 0.5 and fake_episodes == [[SKILL]]
-    experiment.sim_evaluator(2)(module, [SKILL])
+    simulator.sim_evaluator(2)(module, [SKILL])
     assert fake_episodes == [[SKILL], [SKILL]] and not list(tmp_path.iterdir())
 
 
 def test_filming_still_evaluates_a_stored_skill(tmp_path, fake_episodes):
     module = tiny_policy()
-    experiment.sim_evaluator(2, cache_dir=tmp_path)(module, [SKILL])
-    filmed = experiment.sim_evaluator(2, videos=1, cache_dir=tmp_path)
+    simulator.sim_evaluator(2, cache_dir=tmp_path)(module, [SKILL])
+    filmed = simulator.sim_evaluator(2, videos=1, cache_dir=tmp_path)
     filmed(module, [SKILL], stage=0, out=tmp_path / "run")
     assert fake_episodes == [[SKILL], [SKILL]]
 

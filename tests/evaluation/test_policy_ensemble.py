@@ -161,7 +161,7 @@ def test_an_ensemble_reaches_the_worker_processes_whole():
 
 
 def test_wrappers_are_not_saved_as_one_policy_and_have_their_own_digest(tmp_path):
-    from imanip.experiment import policy_digest
+    from imanip.models.digest import policy_digest
     from imanip.evaluation.guidance import InstructionGuidance
     from imanip.training.checkpoint import save_policy
 

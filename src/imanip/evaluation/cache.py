@@ -63,7 +63,7 @@ def outputs_fingerprint(module, skill: str) -> str:
     A policy (:class:`~imanip.models.policy.VoxelPolicyModule` or its
     :class:`~imanip.models.policy.VoxelPolicy`) is probed; an evaluation wrapper
     (ensemble, guidance) is fingerprinted by what rebuilds it
-    (:func:`imanip.experiment.policy_digest`), under a prefix of its own so the two kinds
+    (:func:`imanip.models.digest.policy_digest`), under a prefix of its own so the two kinds
     never collide. The module's train/eval modes are restored afterwards."""
     from .guidance import skill_instructions
     from ..models.policy import VoxelPolicy, VoxelPolicyModule
@@ -71,7 +71,7 @@ def outputs_fingerprint(module, skill: str) -> str:
     if isinstance(module, VoxelPolicy):
         module = VoxelPolicyModule(module)
     if not isinstance(module, VoxelPolicyModule):
-        from ..experiment import policy_digest  # experiment imports this package
+        from ..models.digest import policy_digest
 
         return f"weights:{policy_digest(module)}"
     cfg = module.policy.config

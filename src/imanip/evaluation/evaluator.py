@@ -21,7 +21,7 @@ class Evaluator(Protocol):
 
     ``module`` is the trained policy module (eval mode), ``skills`` the skills learned so
     far; ``stage`` is the stage's index, ``out`` the run folder (to film into), ``logger`` the
-    run's TorchRL logger or None. The simulator's (:func:`imanip.experiment.sim_evaluator`)
+    run's TorchRL logger or None. The simulator's (:func:`imanip.evaluation.simulator.sim_evaluator`)
     and the offline one (:func:`imanip.evaluation.offline.offline_evaluator`) conform.
     """
 
