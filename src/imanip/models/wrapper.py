@@ -51,10 +51,7 @@ class PolicyWrapper(TensorDictModuleBase):
         """The wrapper class a saved state names, or None for a plain policy state."""
         if not isinstance(state, dict) or {"config", "growth_log", "state_dict"} <= set(state):
             return None
-        for key in state:
-            if key not in PolicyWrapper._kinds:
-                for module in SHIPPED:
-                    importlib.import_module(module)
-            if key in PolicyWrapper._kinds:
-                return PolicyWrapper._kinds[key]
-        return None
+        if not any(key in PolicyWrapper._kinds for key in state):
+            for module in SHIPPED:  # a fresh process (a rollout worker) has not imported them yet
+                importlib.import_module(module)
+        return next((PolicyWrapper._kinds[key] for key in state if key in PolicyWrapper._kinds), None)

@@ -138,7 +138,7 @@ class KeyframeActionLoss(LossModule):
         super().set_keys(**kwargs)
         self._in_keys = None
         # the policy's teacher forcing reads the same target voxel the loss compares against
-        if isinstance(self.__dict__.get("actor_network", self._modules.get("actor_network")), VoxelPolicyModule):
+        if isinstance(getattr(self, "actor_network", None), VoxelPolicyModule):  # None during LossModule.__init__
             self.actor_network.teacher_key = self.tensor_keys.trans_idx
 
     def _target(self, td: TensorDictBase, key, shape) -> torch.Tensor:
