@@ -126,6 +126,9 @@ def main(argv=None) -> int:
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--schedule", default="cosine", choices=("cosine", "constant"))
     p.add_argument("--augment", action="store_true", help="SE(3) augmentation (off, as the cpu budgets)")
+    p.add_argument("--colour-swap", type=float, default=0.0,
+                   help="trade the named colour with another one in the scene, image and words, in this share "
+                        "of the samples whose instruction names a colour (imanip.transforms.colour_swap)")
     p.add_argument("--keyframe-share", type=float, default=0.5)
     p.add_argument("--arrival-radius", type=float, default=0.03)
     p.add_argument("--eval-at", default="0", help="comma-separated steps of the offline match (the last always)")
@@ -179,6 +182,14 @@ def main(argv=None) -> int:
     except ValueError as err:
         raise SystemExit(f"continual.py: {err}") from None
 
+    try:  # every setting is checked before a demo is recorded
+        train = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup_steps=args.warmup,
+                            schedule=args.schedule, augment=args.augment, colour_swap=args.colour_swap,
+                            seed=args.seed, progress=False)
+        lcfg = LearnerConfig(train=train, base_steps=0, base_policy=str(base), seed=args.seed,
+                             keyframe_share=args.keyframe_share or None, arrival_radius=args.arrival_radius or None)
+    except ValueError as err:
+        raise SystemExit(f"continual.py: {err}") from None
     if args.new_demos < 0 or args.demos < 1:
         raise SystemExit(f"continual.py: --demos must be >= 1 and --new-demos >= 0, got {args.demos}, {args.new_demos}")
     workers = args.workers or os.cpu_count() or 1
@@ -225,10 +236,6 @@ def main(argv=None) -> int:
                              detail=closed_loop_detail(res), unchanged_from_base=same)
         return {s: success[s] for s in skills}
 
-    train = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup_steps=args.warmup,
-                        schedule=args.schedule, augment=args.augment, seed=args.seed, progress=False)
-    lcfg = LearnerConfig(train=train, base_steps=0, base_policy=str(base), seed=args.seed,
-                         keyframe_share=args.keyframe_share or None, arrival_radius=args.arrival_radius or None)
     run_dir = Path(args.run_dir or f"runs/continual/{method.name}")
     if run_dir.exists() and not args.resume:
         log(f"removing the previous run in {run_dir} (--resume continues it instead)")

@@ -75,7 +75,7 @@ TRAIN_FLAGS = {
     "steps": "--steps", "batch_size": "--batch-size", "lr": "--lr", "weight_decay": "--weight-decay",
     "optimizer": "--optimizer", "warmup_steps": "--warmup", "schedule": "--schedule", "grad_clip": "--grad-clip",
     "augment": "--no-augment", "max_yaw_deg": "--max-yaw-deg", "translation_fraction": "--translation-fraction",
-    "seed": "--seed", "ema_decay": "--ema", "mirror": "--mirror", "trans_sigma": "--trans-sigma",
+    "seed": "--seed", "ema_decay": "--ema", "mirror": "--mirror", "colour_swap": "--colour-swap", "trans_sigma": "--trans-sigma",
     "rot_sigma": "--rot-sigma", "checkpoint_every": "--checkpoint-every", "progress": "(its JSON lines)",
 }
 
@@ -237,6 +237,9 @@ def main(argv=None) -> int:
     p.add_argument("--translation-fraction", type=float, default=0.125, help="SE(3) augmentation's shift, of the bounds")
     p.add_argument("--mirror", type=float, default=0.0,
                    help="reflect this share of the samples left-to-right (left/right swapped in the instruction)")
+    p.add_argument("--colour-swap", type=float, default=0.0,
+                   help="trade the named colour with another one in the scene, image and words, in this share "
+                        "of the samples whose instruction names a colour (imanip.transforms.colour_swap)")
     p.add_argument("--balance", default="keyframe", choices=("keyframe", "uniform"))
     p.add_argument("--keyframe-share", type=float, default=None,
                    help="share of each keyframe group's draws on its keyframe observation (default: uniform in the group)")
@@ -282,7 +285,7 @@ def main(argv=None) -> int:
             optimizer=args.optimizer, warmup_steps=args.warmup, schedule=args.schedule, grad_clip=args.grad_clip or None,
             augment=not args.no_augment, max_yaw_deg=args.max_yaw_deg, translation_fraction=args.translation_fraction,
             seed=args.seed, progress=False, checkpoint_every=0, ema_decay=args.ema,
-            mirror=args.mirror, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma, **train_options,
+            mirror=args.mirror, colour_swap=args.colour_swap, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma, **train_options,
         )
         from imanip.models.factory import SIZES
 

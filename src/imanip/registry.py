@@ -1,8 +1,8 @@
 """The skill suite the library works with, passed in rather than imported everywhere.
 
 A suite package (``imanip_envs`` ships with the project) registers its tasks with
-ManiSkill when imported and exposes ``SKILLS`` (name -> skill class), ``env_id(name)`` and
-``suites.SUITES``. The library asks :func:`skills` for them; the command line fills the
+ManiSkill when imported and exposes ``SKILLS`` (name -> skill class), ``env_id(name)``,
+``suites.SUITES`` and, optionally, ``colors.COLORS`` (its palette). The library asks :func:`skills` for them; the command line fills the
 registry (:func:`use_suite`) before it runs anything, and a Python user may register their
 own package or nothing at all (the first question then loads the default package).
 
@@ -31,6 +31,9 @@ class SkillPackage:
     env_ids: dict = field(default_factory=dict)
     #: suite name -> Suite (ordered skill lists)
     suites: dict = field(default_factory=dict)
+    #: colour word -> the (r, g, b, a) albedo its scenes paint objects of that colour with
+    #: (``<package>.colors.COLORS``, optional; read by imanip.transforms.colour_swap)
+    colors: dict = field(default_factory=dict)
 
     def env_id(self, skill: str) -> str:
         """The registered id of a skill name (ids are accepted as they are)."""
@@ -68,7 +71,11 @@ def use_suite(package: str = DEFAULT_SUITE_PACKAGE) -> SkillPackage:
         suites = dict(importlib.import_module(f"{package}.suites").SUITES)
     except (ImportError, AttributeError):
         suites = {}
-    _current = SkillPackage(package, dict(module.SKILLS), dict(module.ENV_IDS), suites)
+    try:
+        colors = dict(importlib.import_module(f"{package}.colors").COLORS)
+    except (ImportError, AttributeError):
+        colors = {}
+    _current = SkillPackage(package, dict(module.SKILLS), dict(module.ENV_IDS), suites, colors)
     return _current
 
 

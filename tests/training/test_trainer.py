@@ -40,6 +40,17 @@ def test_policy_checkpoint_round_trip_after_growth(tmp_path):
     assert all(torch.equal(v, loaded.policy.state_dict()[k]) for k, v in sd.items())
 
 
+def test_make_policy_reads_a_policy_file_and_refuses_settings_beside_it(tmp_path):
+    module = make_policy("cpu", seed=0)
+    module.add_prompts(["a"])
+    save_policy(module, tmp_path / "p.pt", skills=["a"])
+    again = make_policy(path=tmp_path / "p.pt")
+    sd = module.policy.state_dict()
+    assert all(torch.equal(v, again.policy.state_dict()[k]) for k, v in sd.items())
+    with pytest.raises(ValueError, match=r"holds its own policy.*\['seed', 'latent_dim'\]"):
+        make_policy(seed=3, path=tmp_path / "p.pt", latent_dim=64)
+
+
 def test_plateau_detection():
     h = [10 - i for i in range(100)] + [0.5] * 200
     assert 95 <= steps_to_plateau(h) <= 160

@@ -1,19 +1,23 @@
-"""The one place policies are made: fresh, from a saved state, or grown from a growth log.
+"""The one place policies are made: fresh, from a file, from a saved state, or grown from a
+growth log.
 
 ``make_policy`` sizes the model for the observation layout (:mod:`imanip.observation`) and
-fits its proprio standardisation to a sample of ``low_dim`` vectors; ``policy_state`` and
-``build_policy`` turn a policy into plain data and back (the files around them are
-:mod:`imanip.training.checkpoint`'s concern).
+fits its proprio standardisation to a sample of ``low_dim`` vectors, or reads a policy file
+(``make_policy(path=...)``, :func:`load_policy`); ``policy_state`` and ``build_policy`` turn a
+policy into plain data and back (writing the files is :mod:`imanip.training.checkpoint`'s
+concern).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+from pathlib import Path
 from typing import Optional
 
 import torch
 
-from ..files import DataFileError
+from ..files import DataFileError, load_tensors
 from ..observation import LOW_DIM
 from .config import PolicyConfig
 from .policy import VoxelPolicy, VoxelPolicyModule
@@ -38,11 +42,23 @@ def proprio_sample(datasets) -> torch.Tensor:
 
 
 def make_policy(config: str = "cpu", bounds=None, seed: int = 0, proprio: Optional[torch.Tensor] = None,
-                low_dim: int = LOW_DIM, datasets=None, **overrides) -> VoxelPolicyModule:
+                low_dim: int = LOW_DIM, datasets=None, path: Optional[str | os.PathLike] = None,
+                **overrides) -> VoxelPolicyModule:
     """A fresh policy of size ``config`` (``cpu`` or ``paper``) for scene ``bounds``, its
     weights drawn from ``seed``; its proprio standardisation is fitted to ``proprio``
-    (N, low_dim) or to every sample of ``datasets``. The one way a policy is made
-    (:func:`build_policy` rebuilds a saved one)."""
+    (N, low_dim) or to every sample of ``datasets``. With ``path``, the policy that file
+    holds instead (as :func:`load_policy`; it carries its own size, bounds and statistics,
+    so none of the other arguments may be given). The one way a policy is made
+    (:func:`build_policy` rebuilds a saved state)."""
+    if path is not None:
+        given = [name for name, value in (("bounds", bounds), ("proprio", proprio), ("datasets", datasets))
+                 if value is not None]
+        given += [name for name, value, default in (("config", config, "cpu"), ("seed", seed, 0),
+                                                    ("low_dim", low_dim, LOW_DIM)) if value != default]
+        given += sorted(overrides)
+        if given:
+            raise ValueError(f"make_policy: {path} holds its own policy; do not also give {given}")
+        return load_policy(path)[0]
     if config not in SIZES:
         raise ValueError(f"policy config must be one of {sorted(SIZES)}, got {config!r}")
     if proprio is not None and datasets:
@@ -128,3 +144,29 @@ def check_weights(policy, weights: dict, source: str = "checkpoint") -> None:
                                 f"the model expects {list(own[name].shape)}")
         if value.is_floating_point() and not bool(torch.isfinite(value).all()):
             raise DataFileError(f"{source}: weight {name} holds NaN or infinite values (a corrupted checkpoint)")
+
+
+def load_policy(path: str | os.PathLike):
+    """A policy file -> (the policy module, the checkpoint dict). A file that is no policy
+    checkpoint, holds a bad weight or a NaN anywhere is refused naming the file."""
+    path = Path(path)
+    ckpt = load_tensors(path, "policy checkpoint")
+    if not isinstance(ckpt, dict) or "policy" not in ckpt:
+        raise DataFileError(f"{path}: not a policy checkpoint (no 'policy' entry)")
+    module = build_policy(ckpt["policy"], str(path))  # names a bad weight itself
+    _check_finite(ckpt, str(path))
+    return module, ckpt
+
+
+def _check_finite(obj, source: str, where: str = "") -> None:
+    """A NaN or infinity in any tensor of a policy file (weights, scene bounds, ...) is
+    damage, found at load rather than as NaN poses in the first episode."""
+    if torch.is_tensor(obj):
+        if obj.is_floating_point() and not bool(torch.isfinite(obj).all()):
+            raise DataFileError(f"{source}: {where or '/'} holds NaN or infinite values (a corrupted checkpoint)")
+    elif isinstance(obj, dict):
+        for key, value in obj.items():
+            _check_finite(value, source, f"{where}/{key}")
+    elif isinstance(obj, (list, tuple)):
+        for i, value in enumerate(obj):
+            _check_finite(value, source, f"{where}[{i}]")

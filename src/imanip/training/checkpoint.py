@@ -10,14 +10,13 @@ it can be inspected without torch and a corrupted copy is refused on load.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import torch
 
-from ..files import DataFileError, load_tensors, save_described
-# Policies are made in one place; checkpoints only store and read their plain state.
-from ..models.factory import build_policy, check_weights, policy_state  # noqa: F401 (re-exported)
+from ..files import save_described
+# Policies are made (and read from their files) in one place; checkpoints store their plain state.
+from ..models.factory import build_policy, check_weights, load_policy, policy_state  # noqa: F401 (re-exported)
 from ..doctor import package_version, PACKAGES
 
 
@@ -37,26 +36,3 @@ def save_policy(policy, path, **extra) -> Path:
                              versions=_versions(), **{k: v for k, v in extra.items() if not torch.is_tensor(v)}))
 
 
-def load_policy(path: str | os.PathLike):
-    """Returns (the policy module, the checkpoint dict)."""
-    path = Path(path)
-    ckpt = load_tensors(path, "policy checkpoint")
-    if not isinstance(ckpt, dict) or "policy" not in ckpt:
-        raise DataFileError(f"{path}: not a policy checkpoint (no 'policy' entry)")
-    module = build_policy(ckpt["policy"], str(path))  # names a bad weight itself
-    _check_finite(ckpt, str(path))
-    return module, ckpt
-
-
-def _check_finite(obj, source: str, where: str = "") -> None:
-    """A NaN or infinity in any tensor of a policy file (weights, scene bounds, ...) is
-    damage, found at load rather than as NaN poses in the first episode."""
-    if torch.is_tensor(obj):
-        if obj.is_floating_point() and not bool(torch.isfinite(obj).all()):
-            raise DataFileError(f"{source}: {where or '/'} holds NaN or infinite values (a corrupted checkpoint)")
-    elif isinstance(obj, dict):
-        for key, value in obj.items():
-            _check_finite(value, source, f"{where}/{key}")
-    elif isinstance(obj, (list, tuple)):
-        for i, value in enumerate(obj):
-            _check_finite(value, source, f"{where}[{i}]")

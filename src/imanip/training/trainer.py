@@ -61,6 +61,10 @@ class TrainConfig:
     #: the chance that a sample is reflected left-to-right, with "left" and "right" swapped in
     #: its instruction (imanip.transforms.mirror; independent of ``augment``); 0: never
     mirror: float = 0.0
+    #: the chance that a sample whose instruction names a colour trades that colour, in its
+    #: image and its words, with another colour in the scene (imanip.transforms.colour_swap,
+    #: the suite's palette); 0: never
+    colour_swap: float = 0.0
     #: Gaussian targets for the translation (voxels) and rotation (bins) heads, read by the
     #: callers that build the stage's KeyframeActionLoss (imanip.objectives.soft_targets);
     #: 0: one-hot, as PerAct
@@ -86,8 +90,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: optimizer must be adam, adamw or sgd, got {self.optimizer!r}")
         if self.schedule not in ("cosine", "constant"):
             raise ValueError(f"TrainConfig: schedule must be cosine or constant, got {self.schedule!r}")
-        if not 0.0 <= self.mirror <= 1.0:
-            raise ValueError(f"TrainConfig: mirror is a probability in [0, 1], got {self.mirror!r}")
+        for key in ("mirror", "colour_swap"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                raise ValueError(f"TrainConfig: {key} is a probability in [0, 1], got {getattr(self, key)!r}")
         if not self.lr > 0 or self.weight_decay < 0:
             raise ValueError(f"TrainConfig: lr must be > 0 and weight_decay >= 0, got {self.lr!r}, {self.weight_decay!r}")
         if self.warmup_steps < 0 or not 0.0 <= self.min_lr_fraction <= 1.0:
