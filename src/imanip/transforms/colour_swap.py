@@ -1,15 +1,18 @@
 """Colour swap: the named colour and another one in the scene exchange their looks and names.
 
-A skill whose instruction names a colour ("slide the block to red target", "close the blue
-jar") shows, in each demo, one arrangement of its coloured objects. With a few demos a
-network can learn where the target tends to be in *these* arrangements instead of which
-object has the named colour, and then misses in every unseen one (the held-out first
-keyframes of slide_block: the approach of a neighbouring square, docs/results.md). Swapping
-the named colour ``X`` with another colour ``Y`` present in the same image (every pixel of
-``X`` takes ``Y``'s look and the other way round, and the instruction says ``Y``) is a demo of
-another arrangement with the same motion: the target object is where it was, now ``Y``, and
-the instruction asks for ``Y``. Only the colour can tell the two apart, so the network has to
-read it.
+For a skill whose instruction names a colour ("slide the block to red target", "close the blue
+jar"): the named colour ``X`` and another colour ``Y`` present in the same image trade their
+pixels (every pixel of ``X`` takes ``Y``'s look and the other way round) and the instruction
+says ``Y``. The result is a demo of another colour arrangement with the same motion: the
+target object is where it was, now ``Y``, and the instruction asks for ``Y``.
+
+What it teaches, and what it cannot: the motion does not depend on which colours the scene's
+objects wear, only on which one is named. It does not make the instruction necessary: the
+target stays where it was, so a network that maps each layout to its demo's target (ignoring
+the words) fits the swapped samples as well as the real ones. Only demos of one layout with
+different targets (paired demos, ``variations_per_scene``) or a contrast on the instruction
+(:mod:`imanip.objectives.instruction_contrast`) force the words to be read. Measured on
+slide_block's continual stage (docs/results.md): no gain in closed loop.
 
 A pixel belongs to colour ``c`` when each channel lies within ``tolerance`` of ``c``'s rendered
 look. The look is predicted from the albedo the scene gives the object (the suite's palette):
