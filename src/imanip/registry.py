@@ -2,9 +2,10 @@
 
 A suite package (``imanip_envs`` ships with the project) registers its tasks with
 ManiSkill when imported and exposes ``SKILLS`` (name -> skill class), ``env_id(name)``,
-``suites.SUITES`` and, optionally, ``colors.COLORS`` (its palette). The library asks :func:`skills` for them; the command line fills the
-registry (:func:`use_suite`) before it runs anything, and a Python user may register their
-own package or nothing at all (the first question then loads the default package).
+``suites.SUITES`` and, optionally, ``colors.COLORS`` (its palette). The library asks
+:func:`skills` for them; the command line fills the registry (:func:`use_suite`) before it
+runs anything, and a Python user may register their own package or nothing at all (the first
+question then loads the default package).
 
     from imanip import registry
     registry.use_suite("my_skills")   # a package laid out like imanip_envs
@@ -67,16 +68,17 @@ def use_suite(package: str = DEFAULT_SUITE_PACKAGE) -> SkillPackage:
     for name in ("SKILLS", "ENV_IDS"):
         if not hasattr(module, name):
             raise ValueError(f"skill suite package {package!r} has no {name}")
-    try:
-        suites = dict(importlib.import_module(f"{package}.suites").SUITES)
-    except (ImportError, AttributeError):
-        suites = {}
-    try:
-        colors = dict(importlib.import_module(f"{package}.colors").COLORS)
-    except (ImportError, AttributeError):
-        colors = {}
-    _current = SkillPackage(package, dict(module.SKILLS), dict(module.ENV_IDS), suites, colors)
+    _current = SkillPackage(package, dict(module.SKILLS), dict(module.ENV_IDS),
+                            _optional_table(package, "suites", "SUITES"), _optional_table(package, "colors", "COLORS"))
     return _current
+
+
+def _optional_table(package: str, module: str, name: str) -> dict:
+    """``<package>.<module>.<name>`` as a dict, or {} where the suite does not declare it."""
+    try:
+        return dict(getattr(importlib.import_module(f"{package}.{module}"), name))
+    except (ImportError, AttributeError):
+        return {}
 
 
 def skills() -> SkillPackage:

@@ -38,6 +38,7 @@ from tensordict.utils import NestedKey
 
 from ..data.batches import instruction_list
 from .base import GeneratorState
+from .mirror import swap_words
 
 #: sRGB output of an albedo of one under the suite's lighting (measured, see above)
 DEFAULT_GAIN = 0.9
@@ -137,15 +138,9 @@ class ColourSwap(GeneratorState):
             swapped = torch.where(masks[x][None], rgb + shift, rgb)
             swapped = torch.where(masks[y][None], rgb - shift, swapped)
             new_colors[i] = swapped.round().clamp(0, 255).to(torch.uint8)
-            new_texts[i] = self._swap_words(texts[i], self.names[x], self.names[y])
+            new_texts[i] = swap_words(texts[i], ((self.names[x], self.names[y]),))
             changed = True
         if changed:
             out.set(self.colors_key, new_colors)
             out["instruction"] = NonTensorStack.from_list(new_texts)
         return out
-
-    @staticmethod
-    def _swap_words(text: str, a: str, b: str) -> str:
-        table = {a: b, b: a}
-        pattern = re.compile(r"\b(" + re.escape(a) + "|" + re.escape(b) + r")\b", re.IGNORECASE)
-        return pattern.sub(lambda m: table[m.group(0).lower()], text)
