@@ -61,4 +61,4 @@ def test_print_config_prints_the_resolved_tree_and_runs_nothing(capsys, tmp_path
     assert code == 0 and not (tmp_path / "never").exists()
     assert set(tree) >= {"data", "train", "policy", "learner", "method", "eval", "run"}
     assert tree["policy"]["conv_norm"] is None and tree["learner"]["scenario"] == "B2-1N1"
-    assert tree["method"]["resolved"]["imanip_heads"]["plugins"][-1]["kind"] == "heads"
+    assert tree["method"]["resolved"]["heads_contrast"]["plugins"][-1]["kind"] == "instruction_contrast"

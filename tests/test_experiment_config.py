@@ -64,3 +64,34 @@ def test_set_values_are_read_as_the_fields_types():
     assert coerce("seeds", "0,1", [0]) == [0, 1] and coerce("augment", "off", True) is False
     with pytest.raises(ValueError, match="expected int or none"):
         coerce("per_keyframe", "two", None)
+
+
+def test_new_skills_get_their_own_demo_count_and_variations(tmp_path, monkeypatch):
+    import imanip.experiment as experiment
+
+    calls = []
+
+    class Recorded(Exception):
+        pass
+
+    def fake_prepare(skills, demos, data_dir, variations_per_scene=1, **_):
+        calls.append((list(skills), demos, variations_per_scene))
+        if len(calls) == 2:
+            raise Recorded  # the demos are all this test looks at
+        return {}
+
+    monkeypatch.setattr(experiment, "prepare_datasets", fake_prepare)
+    cfg = dict(EXPERIMENT_KEYS, scenario="B2-1N1", skills=["open_drawer", "turn_tap", "slide_block"],
+               methods=["heads_contrast"], demos=20, new_demos=60, new_variations_per_scene=4)
+    with pytest.raises(Recorded):
+        experiment.run_experiment(cfg, tmp_path / "out")
+    assert calls == [(["open_drawer", "turn_tap"], 20, 1), (["slide_block"], 60, 4)]
+    # unset, the new skills are recorded as the base skills are, and a resumed run's settings
+    # (from before the keys existed) do not change
+    unset = ExperimentConfig.from_dict(dict(cfg, new_demos=None, new_variations_per_scene=None))
+    assert "new_demos" not in experiment.run_settings_of(unset)
+    assert experiment.run_settings_of(ExperimentConfig.from_dict(cfg))["new_demos"] == 60
+    for key, value, message in (("new_demos", 0, r"new_demos must be >= 1 \(or none: demos"),
+                                ("new_variations_per_scene", 0, "new_variations_per_scene must be >= 1")):
+        with pytest.raises(ValueError, match=message):
+            ExperimentConfig.from_dict(dict(cfg, **{key: value}))

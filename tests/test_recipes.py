@@ -56,14 +56,17 @@ def test_quickstart_smoke_end_to_end(simulator, tmp_path):
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert "report:" in out.stdout and "| **All** |" in out.stdout
-    doc = json.loads((tmp_path / "run" / "imanip_heads_seed0" / "results.json").read_text())
+    doc = json.loads((tmp_path / "run" / "heads_contrast_seed0" / "results.json").read_text())
     assert doc["scenario"] == "B2-1N1" and len(doc["stages"]) == 2
     assert set(doc["stages"][1]["success"]) == {"open_drawer", "turn_tap", "slide_block"}
     assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
-    assert (tmp_path / "run" / "imanip_heads_seed0" / "report.md").is_file()
-    kept = json.loads((tmp_path / "run" / "imanip_heads_seed0" / "config.json").read_text())
+    assert (tmp_path / "run" / "heads_contrast_seed0" / "report.md").is_file()
+    kept = json.loads((tmp_path / "run" / "heads_contrast_seed0" / "config.json").read_text())
     assert kept["train"]["steps"] == doc["config"]["steps"] and kept["policy"]["size"] == "cpu"
-    assert (tmp_path / "run" / "imanip_heads_seed0" / "policies" / "stage_1.pt").is_file()
+    assert (tmp_path / "run" / "heads_contrast_seed0" / "policies" / "stage_1.pt").is_file()
+    # the new skill's demos as the budget asks (each scene under two instructions), the base's apart
+    assert (tmp_path / "data" / "slide_block_2demos_2perscene_seed0" / "meta.json").is_file()
+    assert (tmp_path / "data" / "open_drawer_1demos_seed0" / "meta.json").is_file()
     # each episode's outcome is kept on its seed, and the closed loop is cached on disk
     slide = doc["stages"][1]["outcomes"]["slide_block"]
     assert len(slide["seed"]) == len(slide["success"]) == doc["config"]["episodes"]

@@ -658,7 +658,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "run", "run a recipe (an experiment composed in Python)",
                  "Every --set value is checked before any demo is recorded; prints each run's table "
                  "(--json: the runs' results as one JSON list).",
-                 "imanip run recipes/quickstart.py --set budget=smoke --set methods=imanip_heads,finetune")
+                 "imanip run recipes/quickstart.py --set budget=smoke --set methods=heads_contrast,finetune")
     p.add_argument("recipe", help="a recipe file, e.g. recipes/quickstart.py")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a recipe setting (repeatable; default: the recipe's budget=cpu settings); "
@@ -678,7 +678,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "report", "report one run, or compare several",
                  "One run: its markdown report; several: a comparison table.",
-                 "imanip report runs/quickstart_cpu/imanip_heads_seed0 runs/quickstart_cpu/finetune_seed0 --paired")
+                 "imanip report runs/quickstart_cpu/heads_contrast_seed0 runs/quickstart_cpu/finetune_seed0 --paired")
     p.add_argument("runs", nargs="+", help="run folders (or results.json files)")
     _json_option(p, "print the report or the comparison as one JSON object")
     p.add_argument("--write", action="store_true",

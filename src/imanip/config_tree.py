@@ -22,8 +22,8 @@ from typing import Any, Mapping
 
 #: section -> the experiment keys it holds, by their name inside the section
 SECTIONS: dict[str, dict[str, str]] = {
-    "data": {k: k for k in ("suite", "skills", "demos", "variations_per_scene", "variation_order", "recovery",
-                            "data_dir")},
+    "data": {k: k for k in ("suite", "skills", "demos", "variations_per_scene", "new_demos", "new_variations_per_scene",
+                            "variation_order", "recovery", "data_dir")},
     "train": {k: k for k in ("steps", "batch_size", "lr", "warmup_steps", "augment", "mirror", "trans_sigma",
                              "rot_sigma")},
     "policy": {"size": "policy"},

@@ -78,10 +78,11 @@ NOT_SETTINGS = frozenset({"methods", "seeds", "overwrite", "logger", "videos", "
 
 
 def run_settings_of(cfg) -> dict:
-    """The keys a resumed run must agree on; the open sections only when they hold
-    something (runs started before they existed stay resumable)."""
+    """The keys a resumed run must agree on; the open sections and the new skills' demo
+    counts only when they hold something (runs started before they existed stay resumable)."""
     return {k: v for k, v in cfg.to_dict().items()
-            if k not in NOT_SETTINGS and not (k in ("train", "policy_overrides") and not v)}
+            if k not in NOT_SETTINGS and not (k in ("train", "policy_overrides") and not v)
+            and not (k in ("new_demos", "new_variations_per_scene") and v is None)}
 
 
 def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool = False,
@@ -116,10 +117,14 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                      resumable=resume)
     dist_utils.barrier()
     with dist_utils.main_first():
-        datasets = prepare_datasets(scenario.skills, cfg.demos, cfg.data_dir,
-                                    variations_per_scene=cfg.variations_per_scene, recovery=recovery_config(cfg.recovery),
-                                    variation_order=cfg.variation_order,
-                                    workers=1 if dist_utils.world_size() > 1 else (os.cpu_count() or 1))
+        datasets = {}
+        base_skills = scenario.stages[0].new
+        for group, demos, paired in ((base_skills, cfg.demos, cfg.variations_per_scene),
+                                     ([s for s in scenario.skills if s not in base_skills], cfg.new_demos or cfg.demos,
+                                      cfg.new_variations_per_scene or cfg.variations_per_scene)):
+            datasets.update(prepare_datasets(group, demos, cfg.data_dir, variations_per_scene=paired,
+                                             recovery=recovery_config(cfg.recovery), variation_order=cfg.variation_order,
+                                             workers=1 if dist_utils.world_size() > 1 else (os.cpu_count() or 1)))
     main = dist_utils.is_main()
     evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates,
                              cache_dir=cfg.eval_cache_dir(out), log=log)

@@ -57,6 +57,11 @@ class ExperimentConfig:
     demos: int = 20
     #: record each scene in this many variations (same layout, another instruction)
     variations_per_scene: int = 1
+    #: demos of each skill learned after the base stage, and their variations per scene
+    #: (None: ``demos`` and ``variations_per_scene``): a new skill may be shown more scenes,
+    #: or each scene under more instructions, than the base skills' replay needs
+    new_demos: Optional[int] = None
+    new_variations_per_scene: Optional[int] = None
     #: each scene's variation: "drawn" by its seed, or "cycled" (seed % count, every one named)
     variation_order: str = "drawn"
     #: recovery samples recorded per keyframe of every demo (imanip.data.recovery; 0: none)
@@ -173,6 +178,10 @@ class ExperimentConfig:
             raise ValueError(f"lr must be > 0, got {_shown(self.lr)}")
         if not self.seeds or any(not isinstance(s, int) for s in self.seeds):
             raise ValueError(f"seeds must be a non-empty list of integers, got {self.seeds}")
+        for key, fallback in (("new_demos", "demos"), ("new_variations_per_scene", "variations_per_scene")):
+            value = getattr(self, key)
+            if value is not None and not (_finite(value) and value >= 1):
+                raise ValueError(f"{key} must be >= 1 (or none: {fallback}'s value), got {_shown(value)}")
         for key, low in (("per_keyframe", 1), ("prompt_length", 0), ("extend_dim", 0), ("contrast_samples", 1)):
             value = getattr(self, key)
             if value is not None and not (_finite(value) and value >= low):

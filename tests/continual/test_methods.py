@@ -10,6 +10,13 @@ def test_every_preset_is_valid():
         assert preset(name).name == name
 
 
+def test_heads_contrast_is_the_measured_composition_of_heads():
+    # the continual benchmark's runs spelled it as heads plus two options
+    spelled = preset("heads").configure(head_parts="encoder+language+decoder", contrast_weight=1)
+    assert preset("heads_contrast").plugins == spelled.plugins
+    assert preset("heads_contrast").option("contrast_samples") == 2
+
+
 @pytest.mark.parametrize("change, message", [
     (dict(selector="herd"), "unknown selector 'herd'.*herding"),
     (dict(freeze="everything"), "unknown freezing policy"),

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from .plugins import (
-    EWC, FREEZE_POLICIES, PLUGINS, Distillation, Extension, Freeze, JointTraining, LwF, Plugin, Prompts, Replay,
-    SkillHeads, check_hooks,
+    EWC, FREEZE_POLICIES, PLUGINS, Distillation, Extension, Freeze, InstructionContrast, JointTraining, LwF, Plugin,
+    Prompts, Replay, SkillHeads, check_hooks,
 )
 
 #: values of a plugin's main option that mean "without this plugin"
@@ -152,6 +152,17 @@ def heads() -> Method:
     return Method("heads", (Prompts(16), Extension(8), Freeze("encoder+perceiver"), SkillHeads()))
 
 
+def heads_contrast() -> Method:
+    """``heads`` where each new skill gets its own copy of the voxel encoder, the word
+    embeddings and the decoder, trained with the instruction contrast (beyond the paper:
+    the same observation under another of the skill's instructions must not lead to the
+    demonstrated action). It needs demos that show each scene under several instructions
+    (``new_variations_per_scene``); with one instruction per scene the contrast switches
+    itself off. Measured on B2-1N1 with 60 such demos: docs/results.md, "The continual stage"."""
+    return Method("heads_contrast", (Prompts(16), Extension(8), Freeze("encoder+perceiver"),
+                                     SkillHeads(head_parts="encoder+language+decoder"), InstructionContrast(1.0)))
+
+
 def r1() -> Method:
     return Method("r1")
 
@@ -166,7 +177,8 @@ def r3() -> Method:
 
 PRESETS = {
     "finetune": finetune, "joint": joint, "er": er, "tib": tib, "ewc": ewc, "lwf": lwf,
-    "imanip": imanip_method, "imanip_heads": imanip_heads, "heads": heads, "r1": r1, "r2": r2, "r3": r3,
+    "imanip": imanip_method, "imanip_heads": imanip_heads, "heads": heads,
+    "heads_contrast": heads_contrast, "r1": r1, "r2": r2, "r3": r3,
 }
 
 
