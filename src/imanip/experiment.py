@@ -117,14 +117,13 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                      resumable=resume)
     dist_utils.barrier()
     with dist_utils.main_first():
-        datasets = {}
-        base_skills = scenario.stages[0].new
-        for group, demos, paired in ((base_skills, cfg.demos, cfg.variations_per_scene),
-                                     ([s for s in scenario.skills if s not in base_skills], cfg.new_demos or cfg.demos,
-                                      cfg.new_variations_per_scene or cfg.variations_per_scene)):
-            datasets.update(prepare_datasets(group, demos, cfg.data_dir, variations_per_scene=paired,
-                                             recovery=recovery_config(cfg.recovery), variation_order=cfg.variation_order,
-                                             workers=1 if dist_utils.world_size() > 1 else (os.cpu_count() or 1)))
+        shared = dict(recovery=recovery_config(cfg.recovery), variation_order=cfg.variation_order,
+                      workers=1 if dist_utils.world_size() > 1 else (os.cpu_count() or 1))
+        base = scenario.stages[0].new
+        datasets = prepare_datasets(base, cfg.demos, cfg.data_dir, variations_per_scene=cfg.variations_per_scene, **shared)
+        datasets.update(prepare_datasets(scenario.skills[len(base):], cfg.new_demos or cfg.demos, cfg.data_dir,
+                                         variations_per_scene=cfg.new_variations_per_scene or cfg.variations_per_scene,
+                                         **shared))
     main = dist_utils.is_main()
     evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates,
                              cache_dir=cfg.eval_cache_dir(out), log=log)

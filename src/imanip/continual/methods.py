@@ -17,8 +17,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from .plugins import (
-    EWC, FREEZE_POLICIES, PLUGINS, Distillation, Extension, Freeze, InstructionContrast, JointTraining, LwF, Plugin,
-    Prompts, Replay, SkillHeads, check_hooks,
+    EWC, FREEZE_POLICIES, PLUGINS, Distillation, Extension, Freeze, JointTraining, LwF, Plugin, Prompts, Replay,
+    SkillHeads, check_hooks,
 )
 
 #: values of a plugin's main option that mean "without this plugin"
@@ -159,8 +159,7 @@ def heads_contrast() -> Method:
     demonstrated action). It needs demos that show each scene under several instructions
     (``new_variations_per_scene``); with one instruction per scene the contrast switches
     itself off. Measured on B2-1N1 with 60 such demos: docs/results.md, "The continual stage"."""
-    return Method("heads_contrast", (Prompts(16), Extension(8), Freeze("encoder+perceiver"),
-                                     SkillHeads(head_parts="encoder+language+decoder"), InstructionContrast(1.0)))
+    return heads().configure(name="heads_contrast", head_parts="encoder+language+decoder", contrast_weight=1.0)
 
 
 def r1() -> Method:
