@@ -44,6 +44,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from learning import parse_value  # noqa: E402
 
 
+#: the TrainConfig fields this script's flags set (``--set train.NAME`` refuses them, naming the flag)
+TRAIN_FLAGS = {
+    "steps": "--steps", "batch_size": "--batch-size", "lr": "--lr", "warmup_steps": "--warmup",
+    "schedule": "--schedule", "augment": "--augment", "colour_swap": "--colour-swap", "seed": "--seed",
+    "progress": "(its JSON lines)",
+}
+
+
+def train_options(pairs) -> dict:
+    """``--set train.NAME=V`` pairs -> TrainConfig options, typed by their fields (the
+    configuration tree's reading: ``train.ema_decay=0.999``, ``train.rot_sigma=1``)."""
+    from imanip.config_tree import stage_options
+
+    try:
+        return stage_options(pairs, {"train": TRAIN_FLAGS, "policy": {}}, "continual.py")[0]
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
+
+
 def method_options(pairs) -> dict:
     out = {}
     for pair in pairs:
@@ -110,7 +129,9 @@ def main(argv=None) -> int:
     p.add_argument("--new", required=True, help="comma-separated new skills of the incremental stage")
     p.add_argument("--method", default="imanip", help="a method preset (imanip, finetune, joint, er, tib, ...)")
     p.add_argument("--set", dest="options", action="append", default=[], metavar="OPTION=VALUE",
-                   help="a method option (Method.configure: selector, per_keyframe, distill_weight, freeze, ...)")
+                   help="a method option (Method.configure: selector, per_keyframe, distill_weight, freeze, ...), "
+                        "or train.NAME=VALUE for a TrainConfig field its flags leave (train.ema_decay=0.999, "
+                        "train.rot_sigma=1)")
     p.add_argument("--resimulate-unchanged", action="store_true",
                    help="simulate old skills whose outputs are bit-identical to the base's too")
     p.add_argument("--data-dir", default="runs/data")
@@ -178,14 +199,15 @@ def main(argv=None) -> int:
     registered().check(order)
     scenario = Scenario.parse(f"B{len(old)}-1N{len(new)}", order, known=registered().classes)
     try:
-        method = preset(args.method).configure(**method_options(args.options))
+        trained = [o for o in args.options if o.partition("=")[0].strip().startswith("train.")]
+        method = preset(args.method).configure(**method_options([o for o in args.options if o not in trained]))
     except ValueError as err:
         raise SystemExit(f"continual.py: {err}") from None
 
     try:  # every setting is checked before a demo is recorded
         train = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup_steps=args.warmup,
                             schedule=args.schedule, augment=args.augment, colour_swap=args.colour_swap,
-                            seed=args.seed, progress=False)
+                            seed=args.seed, progress=False, **train_options(trained))
         lcfg = LearnerConfig(train=train, base_steps=0, base_policy=str(base), seed=args.seed,
                              keyframe_share=args.keyframe_share or None, arrival_radius=args.arrival_radius or None)
     except ValueError as err:
@@ -255,6 +277,7 @@ def main(argv=None) -> int:
         closed_loop={t: st["success"] for t, st in enumerate(stages)} if args.episodes else None,
         closed_loop_detail=closed or None,
         metrics=compute_metrics(stages) if args.episodes else None,
+        train_options=train_options(trained),
         trainable_params=stages[-1]["trainable_params"], total_params=stages[-1]["total_params"],
         memory=stages[-1].get("memory"), steps=args.steps, stage_seconds=stages[-1]["seconds"],
         wall_seconds=round(time.perf_counter() - wall0, 1), hardware=hardware(),

@@ -32,6 +32,7 @@ def test_probes_old_and_new_skills_and_writes_a_results_file(tmp_path, capsys):
     base = tmp_path / "base.pt"
     save_policy(make_policy("cpu", bounds, 0), base, skills=["open_drawer", "turn_tap"], bounds=list(bounds))
     args = ["--base", str(base), "--new", "slide_block", "--method", "imanip", "--set", "per_keyframe=1",
+            "--set", "train.rot_sigma=1",
             "--data-dir", str(tmp_path / "data"), "--demos", "1", "--heldout-demos", "0", "--steps", "4",
             "--batch-size", "2", "--warmup", "1", "--eval-at", "0,2", "--log-every", "2", "--threads", "1",
             "--keyframe-share", "0", "--arrival-radius", "0",
@@ -48,6 +49,8 @@ def test_probes_old_and_new_skills_and_writes_a_results_file(tmp_path, capsys):
     # one per keyframe index (four), the new skill's chosen after its stage
     assert summary["memory"] == {"open_drawer": 4, "turn_tap": 4, "slide_block": 4}
     assert summary["method"]["plugins"][0]["per_keyframe"] == 1
+    # train.* keys reach the stage's TrainConfig, typed by its fields, and are recorded
+    assert summary["train_options"] == {"rot_sigma": 1.0}
     assert "cpu" in summary["hardware"] and summary["command"].startswith("python benchmarks/continual.py")
     assert json.loads((tmp_path / "out.json").read_text())["steps"] == 4
     assert (tmp_path / "s1.pt").is_file()
@@ -64,3 +67,10 @@ def test_bad_input_is_named(tmp_path):
         bench.main(["--base", str(base), "--new", "open_drawer"])
     with pytest.raises(SystemExit, match="unknown option 'per_keyframez'"):
         bench.main(["--base", str(base), "--new", "slide_block", "--set", "per_keyframez=3"])
+    # a TrainConfig field with its own flag is refused naming the flag; unknown ones name the keys
+    with pytest.raises(SystemExit, match="use --lr"):
+        bench.main(["--base", str(base), "--new", "slide_block", "--set", "train.lr=0.1"])
+    with pytest.raises(SystemExit, match="unknown key; train.* takes"):
+        bench.main(["--base", str(base), "--new", "slide_block", "--set", "train.ema=0.9"])
+    with pytest.raises(SystemExit, match="ema_decay must lie in"):
+        bench.main(["--base", str(base), "--new", "slide_block", "--set", "train.ema_decay=2"])

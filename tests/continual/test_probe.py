@@ -14,8 +14,9 @@ def datasets():
     return {f"s{i}": synthetic_dataset(n=8, seed=i, skill=f"s{i}") for i in range(2)}
 
 
-def _run(datasets, out, method, probe=None, steps=4):
-    cfg = LearnerConfig(train=TrainConfig(steps=steps, batch_size=2, warmup_steps=1, checkpoint_every=1, progress=False),
+def _run(datasets, out, method, probe=None, steps=4, **train):
+    cfg = LearnerConfig(train=TrainConfig(steps=steps, batch_size=2, warmup_steps=1, checkpoint_every=1, progress=False,
+                                          **train),
                         stats_batch=4)
     if probe is not None:
         method = Method(method.name, method.plugins + (probe,))
@@ -53,6 +54,18 @@ def test_probe_changes_nothing_the_stage_learns(datasets, tmp_path):
     learner, probed = _run(datasets, tmp_path / "probed", preset("imanip"), probe)
     for a, b in zip(plain["stages"], probed["stages"]):
         assert a["success"] == b["success"] and a["final_loss"] == b["final_loss"]
+
+
+def test_under_weight_averaging_the_probe_measures_what_the_stage_ends_on(datasets, tmp_path):
+    rows = []
+    probe = StageProbe(at=(0, 2), log_every=2).watch({"held": datasets}, emit=rows.append)
+    learner, _ = _run(datasets, tmp_path, preset("finetune"), probe, ema_decay=0.5)
+    last = [r["eval"] for r in rows if "eval" in r and r["eval"]["stage"] == 1][-1]
+    # the module ends the stage on the average; the last evaluation's drift is that model's
+    used = next(p for p in learner.plugins if isinstance(p, StageProbe))
+    ended = relative_drift(learner.module.policy, used._start)
+    assert last["drift"]["decoder"]["relative"] == pytest.approx(ended["decoder"]["relative"], rel=1e-6)
+    assert last["drift"]["decoder"]["relative"] > 0.0
 
 
 def test_finetune_shows_no_replay(datasets, tmp_path):

@@ -292,6 +292,9 @@ class ContinualLearner:
                 wrap_source=wrap_source, extra_losses=lambda ctx=ctx: [loss for p in self.plugins for loss in p.losses(ctx)],
                 checkpoint=stage_dir / "trainer.pt", logger=self.logger, tag=f"stage{stage.index}",
                 on_step=on_step if stepped else None, step_hooks=hooks if hooks else None)
+            # what the stage will end on (the weights' average under train.ema_decay), for
+            # plugins that measure the model mid-stage
+            ctx.shared["averaged"] = trainer.averaged
             trainable, total = count_parameters(module)
             self.log(f"stage {stage.index}: new {list(stage.new)}, {trainable}/{total} trainable parameters")
             stop = stop_in_stage[1] if stop_in_stage and stop_in_stage[0] == stage.index else None

@@ -24,6 +24,8 @@ exactly as an unprobed one.
 
 from __future__ import annotations
 
+import contextlib
+
 import time
 from dataclasses import dataclass
 from typing import Callable, ClassVar, Mapping, Optional
@@ -191,11 +193,13 @@ class StageProbe(Plugin):
         module = ctx.module
         learned = list(ctx.stage.learned)
         row = dict(stage=ctx.stage.index, step=step, train_s=round(self._train_seconds(), 1))
-        for name, per_skill in self._sets.value.items():
-            row[name] = {s: _rounded(action_match(module, per_skill[s], batch=self.batch))
-                         for s in learned if s in per_skill}
-        policy = module.policy
-        row["drift"] = relative_drift(policy, self._start)
+        # under train.ema_decay the stage ends on the average: that is what is measured
+        with ctx.shared.get("averaged", contextlib.nullcontext)():
+            for name, per_skill in self._sets.value.items():
+                row[name] = {s: _rounded(action_match(module, per_skill[s], batch=self.batch))
+                             for s in learned if s in per_skill}
+            policy = module.policy
+            row["drift"] = relative_drift(policy, self._start)
         row["buffers_changed"] = sorted(n for n, b in policy.named_buffers()
                                         if n in self._buffers and not torch.equal(b, self._buffers[n]))
         self._eval_s += time.perf_counter() - t0
