@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import sys
 import time
@@ -42,6 +41,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from learning import parse_value  # noqa: E402
+
+from imanip.hardware import hardware  # noqa: E402  (train_profile.py imports it from here)
 
 
 #: the TrainConfig fields this script's flags set (``--set train.NAME`` refuses them, naming the flag)
@@ -73,24 +74,6 @@ def method_options(pairs) -> dict:
         # "freeze=encoder,decoder": a tuple of groups; anything else as learning.py reads it
         out[key.strip()] = tuple(v.strip() for v in value.split(",") if v.strip()) if "," in value else parse_value(value)
     return out
-
-
-def hardware() -> dict:
-    model, flags = platform.processor() or "", set()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == "model name" and not flags:
-                model = value.strip()
-            elif key.strip() == "flags":
-                flags = set(value.split())
-                break
-    except OSError:
-        pass
-    import torch
-
-    return dict(cpu=model, cores=os.cpu_count(), avx512="avx512f" in flags, amx_bf16="amx_bf16" in flags,
-                torch=torch.__version__, threads=torch.get_num_threads())
 
 
 DETAIL_KEYS = ("successes", "episodes", "failures", "per_episode", "by_variation")

@@ -58,6 +58,10 @@ def test_quickstart_smoke_end_to_end(simulator, tmp_path):
     assert "report:" in out.stdout and "| **All** |" in out.stdout
     doc = json.loads((tmp_path / "run" / "heads_contrast_seed0" / "results.json").read_text())
     assert doc["scenario"] == "B2-1N1" and len(doc["stages"]) == 2
+    # the results file names how it was made, on what machine, and in how long
+    assert doc["command"].startswith("imanip run ") and "budget=smoke" in doc["command"]
+    assert doc["hardware"]["cores"] >= 1 and "torch" in doc["hardware"]
+    assert doc["wall_seconds"]["run"] > 0 and doc["wall_seconds"]["demos"] > 0
     assert set(doc["stages"][1]["success"]) == {"open_drawer", "turn_tap", "slide_block"}
     assert doc["stages"][1]["trainable_params"] < doc["stages"][0]["trainable_params"]
     assert (tmp_path / "run" / "heads_contrast_seed0" / "report.md").is_file()

@@ -8,6 +8,9 @@ when several runs were made.
 from __future__ import annotations
 
 import os
+import shlex
+import sys
+import time
 from pathlib import Path
 from typing import Optional
 
@@ -21,6 +24,7 @@ from .data.demo_cache import prepare_datasets
 from .data.recovery import recovery_config
 from .evaluation.simulator import sim_evaluator
 from .loggers import make_logger
+from .hardware import hardware
 from .files import atomic_write_json, atomic_write_text, claim_output, load_tensors, read_json
 from .registry import skills
 from .report.compare import compare_runs, comparison_table
@@ -85,6 +89,16 @@ def run_settings_of(cfg) -> dict:
             and not (k in ("new_demos", "new_variations_per_scene") and v is None)}
 
 
+def process_command() -> str:
+    """This process's command line as a user types it (``imanip run recipes/quickstart.py ...``;
+    ``python -m imanip.cli run ...`` is written the same way)."""
+    if not sys.argv or not sys.argv[0]:
+        return ""
+    program = Path(sys.argv[0])
+    name = "imanip" if program.name in ("cli.py", "__main__.py") and program.parent.name == "imanip" else program.name
+    return shlex.join([name] + sys.argv[1:])
+
+
 def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool = False,
                    stop_after_stage: Optional[int] = None) -> list[dict]:
     """Run every method x seed of ``cfg`` (an :class:`ExperimentConfig` or its dict) on its
@@ -116,6 +130,7 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
         claim_output(out, owned, overwrite=overwrite or cfg.overwrite, command="imanip run",
                      resumable=resume)
     dist_utils.barrier()
+    t_demos = time.perf_counter()
     with dist_utils.main_first():
         shared = dict(recovery=recovery_config(cfg.recovery), variation_order=cfg.variation_order,
                       workers=1 if dist_utils.world_size() > 1 else (os.cpu_count() or 1))
@@ -124,6 +139,7 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
         datasets.update(prepare_datasets(scenario.skills[len(base):], cfg.new_demos or cfg.demos, cfg.data_dir,
                                          variations_per_scene=cfg.new_variations_per_scene or cfg.variations_per_scene,
                                          **shared))
+    demo_seconds = round(time.perf_counter() - t_demos, 1)
     main = dist_utils.is_main()
     evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates,
                              cache_dir=cfg.eval_cache_dir(out), log=log)
@@ -154,7 +170,12 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                 lcfg, logger=make_logger(cfg.logger, run_dir, f"{method.name}_seed{seed}"), log=log,
                 settings=run_settings_of(cfg),
             )
+            t_run = time.perf_counter()
             doc = learner.run(resume=resume, stop_after_stage=stop_after_stage)
+            # what a published results file names beside its numbers: how it was made, on what,
+            # in how long (this invocation's: a resumed run counts only what it ran now)
+            doc.update(command=process_command(), hardware=hardware(),
+                       wall_seconds=dict(demos=demo_seconds, run=round(time.perf_counter() - t_run, 1)))
             if main:
                 atomic_write_json(run_dir / "config.json", cfg.tree())
             doc["config"] = cfg.to_dict()

@@ -121,3 +121,28 @@ def test_a_language_head_learns_words_for_its_skill_alone():
     module, td, ref = _grown_exactly(3, ("decoder", "language"))
     assert "voxel_encoder" not in module.policy.encoder_heads["push"]
     _moves_only_its_row(module, td, ref, "language_encoder", 0.2)
+
+
+def test_a_film_head_conditions_its_encoder_copy_on_the_instruction_alone():
+    module, td, ref = _grown_exactly(4, ("decoder", "encoder", "film"))
+    policy = module.policy
+    assert policy.voxel_encoder.film is None and policy.encoder_heads["push"]["voxel_encoder"].film is not None
+    # once its FiLM layers are trained, the copy's features depend on the words: two instructions
+    # of the skill on one observation give different outputs, and only its row moves
+    with torch.no_grad():
+        for film in policy.encoder_heads["push"]["voxel_encoder"].film:
+            film.proj.weight.normal_(0.0, 0.5)
+    moved = _outputs(module, td)
+    for k in HEADS:
+        assert [torch.equal(ref[k][i], moved[k][i]) for i in range(4)] == [True, True, False, True], k
+    policy._routes["push the blue button"] = "push"  # a second instruction of the skill, same head
+    row = td[2:3].clone()
+    other = row.clone()
+    other["instruction"] = ["push the blue button"]
+    assert not torch.equal(_outputs(module, row)[("q", "trans")], _outputs(module, other)[("q", "trans")])
+    rebuilt = VoxelPolicy(tiny_config())
+    rebuilt.replay_growth(policy.growth_log)
+    rebuilt.load_state_dict(policy.state_dict())
+    assert rebuilt.encoder_heads["push"]["voxel_encoder"].film is not None
+    with pytest.raises(ValueError, match="needs 'encoder'"):
+        rebuilt.add_heads({"stack": ["stack blocks"]}, parts=("decoder", "film"))

@@ -52,8 +52,9 @@ from .proprio_encoder import ProprioEncoder, ProprioStandardizer
 from .voxel_encoder import VoxelUNet3D
 from .voxelizer import NUM_VOXEL_CHANNELS, Voxelizer
 
-#: what VoxelPolicy.add_heads may copy per skill
-HEAD_PARTS = ("decoder", "encoder", "language")
+#: what VoxelPolicy.add_heads may copy per skill ("film": the encoder copy conditioned on the
+#: instruction, which needs "encoder")
+HEAD_PARTS = ("decoder", "encoder", "language", "film")
 PARAMETER_GROUPS = ("encoder", "perceiver", "perceiver_extensions", "prompts", "prompts_old", "decoder",
                     "heads", "heads_old")
 OUTPUT_KEYS = ("trans", "rot", "grip", "collision", "features")
@@ -190,6 +191,8 @@ class VoxelPolicy(nn.Module):
         parts = tuple(dict.fromkeys(str(p) for p in parts))
         if "decoder" not in parts or not set(parts) <= set(HEAD_PARTS):
             raise ValueError(f"add_heads: parts must include 'decoder' and be among {HEAD_PARTS}, got {parts}")
+        if "film" in parts and "encoder" not in parts:
+            raise ValueError(f"add_heads: 'film' conditions the skill's encoder copy, so it needs 'encoder', got {parts}")
         table = {str(k): [str(t) for t in v] for k, v in dict(instructions).items()}
         known = [k for k in table if k in self.heads]
         if known:
@@ -209,6 +212,9 @@ class VoxelPolicy(nn.Module):
             own = {}
             if "encoder" in parts:
                 own.update(voxel_encoder=copy.deepcopy(self.voxel_encoder), patchify=copy.deepcopy(self.patchify))
+                if "film" in parts and own["voxel_encoder"].film is None:
+                    # zero-initialised FiLM layers: the copy's features start as the shared ones'
+                    own["voxel_encoder"].condition_on_language(self.language_encoder.dim)
             if "language" in parts:
                 own["language_encoder"] = copy.deepcopy(self.language_encoder)
             if own:
@@ -323,13 +329,19 @@ class VoxelPolicy(nn.Module):
             low_dim = torch.cat([low_dim[:, :-1], torch.zeros_like(low_dim[:, -1:])], dim=1)
         with self._autocast(grid.device):
             pooled = (pooled_language(lang, lang_pad)
-                      if self.config.language_film or self.config.encoder_film else None)
-            feats, tokens = self._encode(texts, grid, pooled if self.config.encoder_film else None)
+                      if self.config.language_film or self.config.encoder_film or self._film_heads else None)
+            feats, tokens = self._encode(texts, grid, pooled)
             proprio = self.proprio_encoder(low_dim)
             language = pooled if self.config.language_film else None
             out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio, pooled=language)
             out = self._decode(texts, out_tokens, feats, low_dim, target_index, language)
         return {k: out[k].float() for k in OUTPUT_KEYS + ("offset",) if k in out}
+
+    @property
+    def _film_heads(self) -> bool:
+        """Whether an encoder copy of a skill head reads the instruction (``add_heads``' "film")."""
+        return any("voxel_encoder" in own and own["voxel_encoder"].film is not None
+                   for own in self.encoder_heads.values())
 
     def route(self, texts: Sequence[str]) -> List[str]:
         """Per instruction, the head that decodes it ("" for the shared decoder)."""
@@ -352,7 +364,7 @@ class VoxelPolicy(nn.Module):
         names = [n if n in self.encoder_heads and "voxel_encoder" in self.encoder_heads[n] else ""
                  for n in self.route(texts)] if len(self.encoder_heads) else []
         if not any(names):
-            feats = self.voxel_encoder(grid, language)
+            feats = self.voxel_encoder(grid, _if_conditioned(self.voxel_encoder, language))
             return feats, self.patchify(feats)
         out = None
         # As in _decode: a mixed batch runs every encoder involved on all rows and keeps each
@@ -360,7 +372,7 @@ class VoxelPolicy(nn.Module):
         for n in sorted(set(names)):
             enc, patchify = ((self.encoder_heads[n]["voxel_encoder"], self.encoder_heads[n]["patchify"]) if n
                              else (self.voxel_encoder, self.patchify))
-            feats = enc(grid, language)
+            feats = enc(grid, _if_conditioned(enc, language))
             part = (feats, patchify(feats))
             out = part if out is None else tuple(_keep_rows(names, n, v, o) for v, o in zip(part, out))
         return out
@@ -410,6 +422,11 @@ class VoxelPolicy(nn.Module):
         points, colors, point_mask = flatten_cloud(points, colors, point_mask)
         grid = self.voxelizer(points, colors, point_mask)
         return self.forward_grid(grid, low_dim, instructions, target_index)
+
+
+def _if_conditioned(encoder, language: Optional[Tensor]) -> Optional[Tensor]:
+    """The pooled instruction for an encoder with FiLM layers, None for one without."""
+    return language if getattr(encoder, "film", None) is not None else None
 
 
 def _keep_rows(names: Sequence[str], name: str, value: Tensor, into: Tensor) -> Tensor:

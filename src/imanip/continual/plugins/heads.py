@@ -37,9 +37,11 @@ def skill_instructions(skill: str, dataset=None) -> list[str]:
     return sorted(texts)
 
 
-#: head_parts -> VoxelPolicy.add_heads's parts ("+"-joined, in any order)
+#: head_parts -> VoxelPolicy.add_heads's parts
 HEAD_PARTS = {"decoder": ("decoder",), "encoder+decoder": ("decoder", "encoder"),
-              "language+decoder": ("decoder", "language"), "encoder+language+decoder": ("decoder", "encoder", "language")}
+              "language+decoder": ("decoder", "language"), "encoder+language+decoder": ("decoder", "encoder", "language"),
+              "film+encoder+decoder": ("decoder", "encoder", "film"),
+              "film+encoder+language+decoder": ("decoder", "encoder", "language", "film")}
 
 
 @dataclass
@@ -51,7 +53,9 @@ class SkillHeads(Plugin):
     #: what each new skill gets a copy of: "decoder"; "encoder+decoder" (the voxel UNet and
     #: patch embedding too, so its features can adapt); "language+decoder" (its own word
     #: embeddings: a base that never saw a word leaves it random and frozen otherwise);
-    #: "encoder+language+decoder". The PerceiverIO stays shared.
+    #: "encoder+language+decoder"; "film+..." also conditions the encoder copy on the instruction
+    #: (zero-initialised FiLM after each UNet block: its features can single out the object the
+    #: words name before the PerceiverIO mixes the scene). The PerceiverIO stays shared.
     head_parts: str = "decoder"
 
     def __post_init__(self):
