@@ -146,3 +146,6 @@ def test_a_film_head_conditions_its_encoder_copy_on_the_instruction_alone():
     assert rebuilt.encoder_heads["push"]["voxel_encoder"].film is not None
     with pytest.raises(ValueError, match="needs 'encoder'"):
         rebuilt.add_heads({"stack": ["stack blocks"]}, parts=("decoder", "film"))
+    filmed = VoxelPolicy(tiny_config(encoder_film=True))
+    with pytest.raises(ValueError, match="already reads the instruction"):
+        filmed.add_heads(NEW, parts=("decoder", "encoder", "film"))

@@ -299,6 +299,7 @@ class ContinualLearner:
             self.log(f"stage {stage.index}: new {list(stage.new)}, {trainable}/{total} trainable parameters")
             stop = stop_in_stage[1] if stop_in_stage and stop_in_stage[0] == stage.index else None
             result = trainer.fit(resume=True, stop_after=stop)
+            ctx.shared.pop("averaged", None)  # the trainer (its optimiser, its average) is done
             if stop is not None and result.steps < cfg.steps:
                 return dict(stopped_at=(stage.index, result.steps))
             self._hook("after_training", ctx)

@@ -16,6 +16,8 @@ reports while the stage trains (``emit`` receives one plain dict per report):
   the stage have no start: their norm is given instead); and ``buffers_changed``, the
   buffers (running statistics, the proprioception's standardisation) that differ from the
   stage's start.
+  Under ``train.ema_decay`` the match and the drift are the averaged weights', the model the
+  stage ends on (the raw weights are put back before training goes on).
 
 The sets are ``{name: {skill: KeyframeDataset}}``. Evaluation runs the policy in eval mode
 and restores its mode: no weight and no random stream is touched, so a probed run trains

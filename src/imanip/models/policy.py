@@ -193,6 +193,9 @@ class VoxelPolicy(nn.Module):
             raise ValueError(f"add_heads: parts must include 'decoder' and be among {HEAD_PARTS}, got {parts}")
         if "film" in parts and "encoder" not in parts:
             raise ValueError(f"add_heads: 'film' conditions the skill's encoder copy, so it needs 'encoder', got {parts}")
+        if "film" in parts and self.voxel_encoder.film is not None:
+            raise ValueError("add_heads: 'film': the shared voxel encoder already reads the instruction "
+                             "(encoder_film), so its copy does too; leave 'film' out")
         table = {str(k): [str(t) for t in v] for k, v in dict(instructions).items()}
         known = [k for k in table if k in self.heads]
         if known:
@@ -212,7 +215,7 @@ class VoxelPolicy(nn.Module):
             own = {}
             if "encoder" in parts:
                 own.update(voxel_encoder=copy.deepcopy(self.voxel_encoder), patchify=copy.deepcopy(self.patchify))
-                if "film" in parts and own["voxel_encoder"].film is None:
+                if "film" in parts:
                     # zero-initialised FiLM layers: the copy's features start as the shared ones'
                     own["voxel_encoder"].condition_on_language(self.language_encoder.dim)
             if "language" in parts:
