@@ -42,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from learning import parse_value  # noqa: E402
 
-from imanip.hardware import hardware  # noqa: E402  (train_profile.py imports it from here)
+from imanip.hardware import hardware  # noqa: E402
 
 
 #: the TrainConfig fields this script's flags set (``--set train.NAME`` refuses them, naming the flag)
@@ -184,13 +184,14 @@ def main(argv=None) -> int:
     try:
         trained = [o for o in args.options if o.partition("=")[0].strip().startswith("train.")]
         method = preset(args.method).configure(**method_options([o for o in args.options if o not in trained]))
+        train_extra = train_options(trained)
     except ValueError as err:
         raise SystemExit(f"continual.py: {err}") from None
 
     try:  # every setting is checked before a demo is recorded
         train = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup_steps=args.warmup,
                             schedule=args.schedule, augment=args.augment, colour_swap=args.colour_swap,
-                            seed=args.seed, progress=False, **train_options(trained))
+                            seed=args.seed, progress=False, **train_extra)
         lcfg = LearnerConfig(train=train, base_steps=0, base_policy=str(base), seed=args.seed,
                              keyframe_share=args.keyframe_share or None, arrival_radius=args.arrival_radius or None)
     except ValueError as err:
@@ -260,7 +261,7 @@ def main(argv=None) -> int:
         closed_loop={t: st["success"] for t, st in enumerate(stages)} if args.episodes else None,
         closed_loop_detail=closed or None,
         metrics=compute_metrics(stages) if args.episodes else None,
-        train_options=train_options(trained),
+        train_options=train_extra,
         trainable_params=stages[-1]["trainable_params"], total_params=stages[-1]["total_params"],
         memory=stages[-1].get("memory"), steps=args.steps, stage_seconds=stages[-1]["seconds"],
         wall_seconds=round(time.perf_counter() - wall0, 1), hardware=hardware(),

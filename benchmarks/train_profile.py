@@ -114,7 +114,7 @@ def main(argv=None) -> int:
         wall_seconds=round(wall, 1),
         command="python benchmarks/train_profile.py " + " ".join(argv),
     )
-    from continual import hardware
+    from imanip.hardware import hardware
 
     doc["hardware"] = hardware()
     line = json.dumps(doc)

@@ -27,7 +27,6 @@ exactly as an unprobed one.
 from __future__ import annotations
 
 import contextlib
-
 import time
 from dataclasses import dataclass
 from typing import Callable, ClassVar, Mapping, Optional

@@ -429,7 +429,7 @@ class VoxelPolicy(nn.Module):
 
 def _if_conditioned(encoder, language: Optional[Tensor]) -> Optional[Tensor]:
     """The pooled instruction for an encoder with FiLM layers, None for one without."""
-    return language if getattr(encoder, "film", None) is not None else None
+    return language if encoder.film is not None else None
 
 
 def _keep_rows(names: Sequence[str], name: str, value: Tensor, into: Tensor) -> Tensor:
