@@ -60,3 +60,43 @@ def test_gripper_opens_and_closes(executor):
     executor.move_to(p, q, gripper_open=True)
     opened = executor.qpos()[-2:].sum()
     assert opened > closed + 0.03
+
+
+def _libc_rand():
+    import ctypes
+    import ctypes.util
+
+    return ctypes.CDLL(ctypes.util.find_library("c")).rand
+
+
+@pytest.mark.parametrize("near", [True, False])
+def test_nearest_ik_keeps_mplibs_nearest_solution_and_random_stream(executor, near):
+    from imanip.envs.executor import nearest_ik
+    from imanip.envs.planning_seed import seed_planning
+
+    planner, idx = executor.planner, executor.planner.move_group_joint_indices
+    rng, rand = np.random.default_rng(1), _libc_rand()
+    p0, q0 = executor.tcp_pose()
+    shortcuts = 0
+    for trial in range(12):
+        if near:  # the executor's last correction: a few millimetres from where the path ended
+            p, q = p0 + rng.normal(scale=0.003, size=3), q0
+        else:
+            p, q = _random_pose(rng)
+        goal = planner.transform_goal_to_wrt_base(np.concatenate([p, q]))
+        seed = executor.qpos()
+        outcomes = []
+        for solve in (lambda: planner.IK(goal.copy(), seed.copy()), lambda: nearest_ik(planner, goal.copy(), seed.copy())):
+            seed_planning(trial)
+            status, solutions = solve()
+            best = min(solutions, key=lambda s: float(np.linalg.norm(s[idx] - seed[idx]))) if solutions else None
+            outcomes.append((status, best, rand()))
+        (status_a, best_a, next_a), (status_b, best_b, next_b) = outcomes
+        assert status_a == status_b and next_a == next_b
+        if best_a is None:
+            assert best_b is None
+        else:
+            np.testing.assert_array_equal(best_a, best_b)
+            shortcuts += np.linalg.norm(best_a[idx] - seed[idx]) < 0.05
+    if near:
+        assert shortcuts == 12  # the case the shortcut is for

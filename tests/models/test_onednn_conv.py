@@ -45,3 +45,39 @@ def test_a_pointwise_kernel_keeps_pytorchs_choice():
     conv = Conv3d(4, 2, 1)
     x = torch.randn(1, 4, 5, 5, 5)
     assert torch.allclose(conv(x), nn.functional.conv3d(x, conv.weight, conv.bias))
+
+
+@pytest.mark.parametrize("channels_last,grad", [(False, True), (True, True), (True, False)])
+def test_transposed_outputs_and_gradients_match_nn_conv_transpose3d(channels_last, grad):
+    from imanip.models.conv import ConvTranspose3d
+
+    torch.manual_seed(0)
+    ours = ConvTranspose3d(8, 4, 3, stride=2, padding=1)
+    ref = nn.ConvTranspose3d(8, 4, 3, stride=2, padding=1)
+    ref.load_state_dict(ours.state_dict())
+    x = torch.randn(2, 8, 5, 5, 5)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last_3d)
+    xa, xb = x.clone().requires_grad_(grad), x.clone().requires_grad_(grad)
+    # output_size picks the output padding (9 or 10 voxels from 5), as the UNet's up path does
+    for size in ((9, 9, 9), (10, 10, 10)):
+        with torch.set_grad_enabled(grad):
+            ya, yb = ours(xa, output_size=size), ref(xb, output_size=size)
+        assert ya.shape == yb.shape == (2, 4, *size) and torch.allclose(ya, yb, atol=1e-5)
+        # a channels-last input gives a channels-last output, which the next oneDNN layer
+        # reads without a reorder (PyTorch's own kernel returns a contiguous one)
+        assert ya.is_contiguous(memory_format=torch.channels_last_3d) == channels_last
+    if grad:
+        ya.square().sum().backward()
+        yb.square().sum().backward()
+        assert torch.allclose(xa.grad, xb.grad, atol=1e-4)
+        assert torch.allclose(ours.weight.grad, ref.weight.grad, rtol=1e-4, atol=1e-3)
+        assert torch.allclose(ours.bias.grad, ref.bias.grad, rtol=1e-4, atol=1e-3)
+
+
+def test_a_pointwise_kernel_on_channels_last_input_keeps_the_layout():
+    conv = Conv3d(4, 2, 1)
+    x = torch.randn(1, 4, 5, 5, 5).contiguous(memory_format=torch.channels_last_3d)
+    y = conv(x)
+    assert torch.allclose(y, nn.functional.conv3d(x, conv.weight, conv.bias), atol=1e-6)
+    assert y.is_contiguous(memory_format=torch.channels_last_3d)

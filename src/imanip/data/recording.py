@@ -23,6 +23,7 @@ from ..models.rotation import quaternion_to_bins
 from ..models.voxelizer import point_to_voxel_index
 from ..observation import low_dim_vector, timestep_feature
 from ..registry import skills
+from ..worker_threads import one_core
 from .choices import KEYFRAME_SOURCES, VARIATION_ORDERS
 from .keyframes import discover_keyframes, merge_static_keyframes
 from .recovery import RECOVERY_KEY, RecoveryConfig, detours
@@ -269,7 +270,7 @@ def _make_env(env_id: str, env_kwargs: Optional[dict]):
 def _record_block(env_id, seeds, keyframes, augment_every, voxel_size, env_kwargs, dense=False,
                   per_scene=1, recovery=None, variation_order="drawn") -> list[dict]:
     """A worker process: attempts on consecutive seeds with its own environment."""
-    torch.set_num_threads(1)
+    one_core()
     env = _make_env(env_id, env_kwargs)
     try:
         return [r for s in seeds

@@ -162,7 +162,7 @@ class KeyframeExecutor:
         goal = np.concatenate([np.asarray(position, dtype=np.float64), normalize_quat(quaternion)])
         seed = self.qpos() if seed is None else np.asarray(seed, dtype=np.float64)
         # mplib's IK works in the robot-base frame, unlike its planners' wrt_world goals.
-        status, solutions = self.planner.IK(self.planner.transform_goal_to_wrt_base(goal), seed)
+        status, solutions = nearest_ik(self.planner, self.planner.transform_goal_to_wrt_base(goal), seed)
         if status != "Success" or not solutions:
             return None, status
         idx = self.planner.move_group_joint_indices
@@ -281,3 +281,48 @@ def _pad(arm_q: np.ndarray, full_q: np.ndarray) -> np.ndarray:
     q = np.array(full_q, dtype=np.float64)
     q[: len(arm_q)] = arm_q
     return q
+
+
+#: joint-space distance (rad) under which mplib's IK counts two solutions as one
+IK_UNIQUE = 0.1
+
+
+def nearest_ik(planner, goal_pose: np.ndarray, seed: np.ndarray, restarts: int = 20, threshold: float = 1e-3):
+    """mplib 0.1's ``Planner.IK`` (the same solutions, in the same order, the same draws of
+    its random restarts) for a caller that keeps the solution nearest to ``seed``, with one
+    shortcut: when the solution from the seed itself lies within half of mplib's uniqueness
+    distance of the seed, no restart can replace it (a nearer one would lie within that
+    distance of it, and mplib drops it as a duplicate), so the restarts' solves are skipped
+    and only their random draws are made, leaving the process's random stream where the full
+    call leaves it. That is the case of the executor's last correction at the end of a
+    path, a few millimetres from the goal: half of its inverse kinematics."""
+
+    model, world = planner.pinocchio_model, planner.planning_world
+    index = planner.link_name_2_idx[planner.move_group]
+    idx = planner.move_group_joint_indices
+    start = np.array(seed, dtype=np.float64)
+    planner.robot.set_qpos(start, True)
+    results, min_dis = [], 1e9
+    for attempt in range(restarts):
+        q = model.compute_IK_CLIK(index, goal_pose, start, [])[0]
+        valid = planner.wrap_joint_limit(q)
+        world.set_qpos_all(q[idx])
+        if len(world.collide_full()) != 0:
+            valid = False
+        if valid:
+            model.compute_forward_kinematics(q)
+            pose = model.get_link_pose(index)
+            dis = planner.distance_6D(goal_pose[:3], goal_pose[3:], pose[:3], pose[3:])
+            min_dis = min(min_dis, dis)
+            if dis < threshold and all(np.linalg.norm(r[idx] - q[idx]) >= IK_UNIQUE for r in results):
+                results.append(q)
+        start = model.get_random_configuration()
+        if attempt == 0 and results and np.linalg.norm(results[0][idx] - np.asarray(seed)[idx]) < IK_UNIQUE / 2:
+            for _ in range(restarts - 1):
+                model.get_random_configuration()
+            break
+    if results:
+        return "Success", results
+    if min_dis != 1e9:
+        return f"IK Failed! Distance {min_dis:f} is greater than threshold {threshold:f}.", results
+    return "IK Failed! Cannot find valid solution.", results

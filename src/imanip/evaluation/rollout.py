@@ -31,6 +31,7 @@ from ..envs.maniskill_env import ManiSkillEnv
 from ..models.actions import as_env_action, decode_action
 from ..models.factory import build_policy, policy_state
 from ..registry import skills as suite
+from ..worker_threads import blas_threads, one_core
 from .candidates import candidate_actions, observation_batch
 from .video import RolloutRecorder
 
@@ -191,13 +192,15 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
 
     env = _episode_env(skill, max_keyframes, executor_kwargs)
     out = []
+    # One BLAS thread, as in a worker process (one_core): the pool's other threads only spin.
     try:
-        for i in indices:
-            filmed = bool(video_dir) and (videos is None or i < videos)
-            out.append(_episode_row(module, env, skill, i, seed_base, video_dir if filmed else None, max_keyframes,
-                                    video_every, candidates))
-            if progress is not None:
-                progress(skill, len(out), sum(o[1] for o in out))
+        with blas_threads(1):
+            for i in indices:
+                filmed = bool(video_dir) and (videos is None or i < videos)
+                out.append(_episode_row(module, env, skill, i, seed_base, video_dir if filmed else None,
+                                        max_keyframes, video_every, candidates))
+                if progress is not None:
+                    progress(skill, len(out), sum(o[1] for o in out))
     finally:
         env.close()
     return out
@@ -210,12 +213,10 @@ _WORKER: dict = {}
 
 
 def _init_worker(policy_state, max_keyframes, executor_kwargs=None, candidates: int = 1):
-    import os
     from multiprocessing.util import Finalize
 
-    # Each worker is one of the machine's cores: no intra-op threads fighting each other.
-    torch.set_num_threads(1)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # Each worker is one of the machine's cores: no intra-op or BLAS threads fighting each other.
+    one_core()
     # A rebuilt module starts in training mode: without eval() its dropout would make the
     # workers' episodes differ from one process's.
     _WORKER.update(module=build_policy(policy_state).eval(), max_keyframes=max_keyframes,

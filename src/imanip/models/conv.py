@@ -1,4 +1,4 @@
-"""A 3D convolution that takes oneDNN's CPU kernel for one sample too.
+"""3D convolutions that take oneDNN's CPU kernels for one sample too, and keep the layout.
 
 PyTorch picks its native (im2col + GEMM) CPU kernel instead of oneDNN's for a float32
 batch of one with few input channels (its rule reads the batch, the channel count and two
@@ -6,9 +6,17 @@ of the three spatial sizes, which fits 2D images). A policy acting in an environ
 exactly that case on a 32^3 grid: the 10-channel stem took ~100 ms there, oneDNN ~3.5 ms,
 and ``benchmarks/policy_forward.py`` times the whole forward pass both ways. Batches of
 several samples already took oneDNN; their results do not change.
+
+The native kernels also hand back a contiguous tensor whatever the input's layout, so one
+native layer in a channels-last network (a pointwise head, the transposed convolution of
+an up path) made the next oneDNN layer reorder its whole input first: at batch 1 those
+reorders were a fifth of the policy's forward pass. Pointwise convolutions on channels-last
+input and transposed convolutions therefore take oneDNN as well.
 """
 
 from __future__ import annotations
+
+from typing import Optional, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -22,13 +30,61 @@ def _onednn_ready(x: Tensor) -> bool:
             and torch.backends.mkldnn.enabled and not torch.is_autocast_enabled("cpu"))
 
 
+def _channels_last(x: Tensor) -> bool:
+    return x.is_contiguous(memory_format=torch.channels_last_3d) and not x.is_contiguous()
+
+
 class Conv3d(nn.Conv3d):
-    """``nn.Conv3d`` (same parameters and state dict) whose float32 CPU forward with a
-    kernel larger than one voxel always goes through oneDNN."""
+    """``nn.Conv3d`` (same parameters and state dict) whose float32 CPU forward goes through
+    oneDNN when its kernel is larger than one voxel, or when its input is channels-last."""
 
     def forward(self, x: Tensor) -> Tensor:
-        if (self.padding_mode == "zeros" and isinstance(self.padding, tuple) and max(self.kernel_size) > 1
-                and x.dim() == 5 and _onednn_ready(x) and self.weight.dtype == torch.float32):
+        if (self.padding_mode == "zeros" and isinstance(self.padding, tuple) and x.dim() == 5
+                and (max(self.kernel_size) > 1 or _channels_last(x))
+                and _onednn_ready(x) and self.weight.dtype == torch.float32):
             return torch.mkldnn_convolution(x, self.weight, self.bias, self.padding, self.stride, self.dilation,
                                             self.groups)
         return super().forward(x)
+
+
+def _transpose_op():
+    # Inductor's oneDNN transposed convolution (it has no autograd formula of its own).
+    return getattr(getattr(torch.ops, "mkldnn", None), "_convolution_transpose_pointwise", None)
+
+
+class _OneDNNTransposed(torch.autograd.Function):
+    """oneDNN's transposed convolution forward; the backward is the one autograd runs for
+    PyTorch's own (``aten.convolution_backward``), so the gradients are the same."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, padding, output_padding, stride, dilation, groups):
+        ctx.save_for_backward(x, weight)
+        ctx.conf = (bias is not None, padding, output_padding, stride, dilation, groups)
+        return _transpose_op()(x, weight, bias, padding, output_padding, stride, dilation, groups, "none", [], "")
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight = ctx.saved_tensors
+        has_bias, padding, output_padding, stride, dilation, groups = ctx.conf
+        mask = [ctx.needs_input_grad[0], ctx.needs_input_grad[1], has_bias and ctx.needs_input_grad[2]]
+        gx, gw, gb = torch.ops.aten.convolution_backward(
+            grad, x, weight, [weight.shape[1] * groups] if has_bias else None, stride, padding, dilation, True,
+            output_padding, groups, mask)
+        return gx, gw, gb if has_bias else None, None, None, None, None, None
+
+
+class ConvTranspose3d(nn.ConvTranspose3d):
+    """``nn.ConvTranspose3d`` (same parameters and state dict) whose float32 CPU forward
+    goes through oneDNN: PyTorch's own CPU kernel for it is the native one at any batch,
+    about half as fast, and returns a contiguous tensor. The backward is PyTorch's."""
+
+    def forward(self, x: Tensor, output_size: Optional[Sequence[int]] = None) -> Tensor:
+        if (_transpose_op() is None or self.padding_mode != "zeros" or x.dim() != 5 or not _onednn_ready(x)
+                or self.weight.dtype != torch.float32):
+            return super().forward(x, output_size=output_size)
+        output_padding = self._output_padding(x, output_size, self.stride, self.padding, self.kernel_size, 3,
+                                              self.dilation)
+        conf = (list(self.padding), list(output_padding), list(self.stride), list(self.dilation), self.groups)
+        if torch.is_grad_enabled() and (x.requires_grad or self.weight.requires_grad):
+            return _OneDNNTransposed.apply(x, self.weight, self.bias, *conf)
+        return _transpose_op()(x, self.weight, self.bias, *conf, "none", [], "")

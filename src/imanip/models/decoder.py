@@ -36,6 +36,7 @@ from typing import Dict, Optional
 import torch
 from torch import Tensor, nn
 
+from .conv import Conv3d, ConvTranspose3d
 from .patching import tokens_to_grid
 from .conditioning import LanguageFiLM
 from .voxel_encoder import conv3d_block
@@ -86,7 +87,7 @@ class ActionDecoder(nn.Module):
         self.grid_patches = voxel_size // patch_size
         self.rotation_bins = rotation_bins
         self.up = nn.Sequential(
-            nn.ConvTranspose3d(token_dim, up_dim, kernel_size=patch_size, stride=patch_size),
+            ConvTranspose3d(token_dim, up_dim, kernel_size=patch_size, stride=patch_size),
             nn.LeakyReLU(_SLOPE, inplace=True),
         )
         self.fuse = conv3d_block(up_dim + skip_dim, dim, kernel=fuse_kernel, norm=conv_norm)
@@ -94,8 +95,8 @@ class ActionDecoder(nn.Module):
         self.proprio_dim = int(proprio_dim)
         self.patch_size = patch_size
         self.local_features = bool(local_features)
-        self.trans_head = nn.Conv3d(dim, 1, kernel_size=1)
-        self.offset_head = nn.Conv3d(dim, 3, kernel_size=1) if offset_head else None
+        self.trans_head = Conv3d(dim, 1, kernel_size=1)
+        self.offset_head = Conv3d(dim, 3, kernel_size=1) if offset_head else None
         self.spatial_softmax = SpatialSoftmax3d()
         layers = [
             nn.Linear(dim * 4 + token_dim + self.proprio_dim + (dim + token_dim if local_features else 0), hidden),

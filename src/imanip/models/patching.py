@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from .conv import Conv3d
+
 
 class PatchEmbed3d(nn.Module):
     """(B, C, V, V, V) -> (B, (V/p)^3, dim): a 3D convolution with kernel = stride = p.
@@ -16,7 +18,7 @@ class PatchEmbed3d(nn.Module):
     def __init__(self, in_channels: int, dim: int, patch_size: int):
         super().__init__()
         self.patch_size = patch_size
-        self.proj = nn.Conv3d(in_channels, dim, kernel_size=patch_size, stride=patch_size)
+        self.proj = Conv3d(in_channels, dim, kernel_size=patch_size, stride=patch_size)
         self.act = nn.LeakyReLU(0.02, inplace=True)
 
     def forward(self, x: Tensor) -> Tensor:

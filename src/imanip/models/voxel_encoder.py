@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from .conditioning import LanguageFiLM
-from .conv import Conv3d
+from .conv import Conv3d, ConvTranspose3d
 
 # PerAct's convolutions use leaky ReLU and no normalisation. Without it the stacks here
 # learned translation about four times slower (benchmarks/learning.py, docs/results.md),
@@ -55,7 +55,7 @@ class _Up(nn.Module):
 
     def __init__(self, cin: int, cskip: int, cout: int, norm: Optional[str] = None):
         super().__init__()
-        self.up = nn.ConvTranspose3d(cin, cskip, kernel_size=3, stride=2, padding=1)
+        self.up = ConvTranspose3d(cin, cskip, kernel_size=3, stride=2, padding=1)
         self.act = nn.LeakyReLU(_SLOPE, inplace=True)
         self.fuse = conv3d_block(2 * cskip, cout, norm=norm)
 
@@ -100,7 +100,7 @@ class VoxelUNet3D(nn.Module):
         self.up = nn.ModuleList(
             _Up(channels[i], channels[i - 1], channels[i - 1], norm=norm) for i in range(len(channels) - 1, 0, -1)
         )
-        self.head = nn.Sequential(nn.Conv3d(channels[0], out_channels, 1), nn.LeakyReLU(_SLOPE, inplace=True))
+        self.head = nn.Sequential(Conv3d(channels[0], out_channels, 1), nn.LeakyReLU(_SLOPE, inplace=True))
         self.channels = channels
         self.language_dim = 0
         self.film = None
