@@ -149,3 +149,15 @@ def test_a_resumed_trainer_restores_its_losses_state(tmp_path):
 def test_the_train_config_checks_each_field_it_owns(field, value, message):
     with pytest.raises(ValueError, match=message):
         TrainConfig(**{field: value})
+
+
+def test_adam_on_cpu_takes_the_fused_kernel_and_trains_as_the_loop_does(tmp_path, monkeypatch):
+    fused = _trainer(tmp_path, steps=3, name="fused.pt")
+    assert fused.optimizer.param_groups[0].get("fused") is True
+    fused.fit(resume=False)
+    monkeypatch.setattr(StageTrainer, "_fused", lambda self: {})
+    loop = _trainer(tmp_path, steps=3, name="loop.pt")
+    assert not loop.optimizer.param_groups[0].get("fused")
+    loop.fit(resume=False)
+    a, b = fused.module.policy.state_dict(), loop.module.policy.state_dict()
+    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-5) for k in a)

@@ -16,6 +16,7 @@ input and transposed convolutions therefore take oneDNN as well.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Optional, Sequence
 
 import torch
@@ -47,9 +48,24 @@ class Conv3d(nn.Conv3d):
         return super().forward(x)
 
 
+@lru_cache(maxsize=1)
 def _transpose_op():
-    # Inductor's oneDNN transposed convolution (it has no autograd formula of its own).
-    return getattr(getattr(torch.ops, "mkldnn", None), "_convolution_transpose_pointwise", None)
+    """Inductor's oneDNN transposed convolution (it has no autograd formula of its own), or
+    None where this build lacks it or registers it without a kernel for this CPU."""
+    op = getattr(getattr(torch.ops, "mkldnn", None), "_convolution_transpose_pointwise", None)
+    if op is None:
+        return None
+    try:
+        with torch.no_grad():
+            op(torch.ones(1, 1, 2, 2, 2), torch.ones(1, 1, 2, 2, 2), None, [0] * 3, [0] * 3, [1] * 3, [1] * 3, 1,
+               "none", [], "")
+    except RuntimeError:
+        return None
+    return op
+
+
+def _transposed(x, weight, bias, padding, output_padding, stride, dilation, groups):
+    return _transpose_op()(x, weight, bias, padding, output_padding, stride, dilation, groups, "none", [], "")
 
 
 class _OneDNNTransposed(torch.autograd.Function):
@@ -60,7 +76,7 @@ class _OneDNNTransposed(torch.autograd.Function):
     def forward(ctx, x, weight, bias, padding, output_padding, stride, dilation, groups):
         ctx.save_for_backward(x, weight)
         ctx.conf = (bias is not None, padding, output_padding, stride, dilation, groups)
-        return _transpose_op()(x, weight, bias, padding, output_padding, stride, dilation, groups, "none", [], "")
+        return _transposed(x, weight, bias, padding, output_padding, stride, dilation, groups)
 
     @staticmethod
     def backward(ctx, grad):
@@ -87,4 +103,4 @@ class ConvTranspose3d(nn.ConvTranspose3d):
         conf = (list(self.padding), list(output_padding), list(self.stride), list(self.dilation), self.groups)
         if torch.is_grad_enabled() and (x.requires_grad or self.weight.requires_grad):
             return _OneDNNTransposed.apply(x, self.weight, self.bias, *conf)
-        return _transpose_op()(x, self.weight, self.bias, *conf, "none", [], "")
+        return _transposed(x, self.weight, self.bias, *conf)
