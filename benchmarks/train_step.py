@@ -232,6 +232,9 @@ LAYOUTS = {
     "one_unet_level": dict(unet_channels=(16,)),
     "one_level_fuse1": dict(unet_channels=(16,), fuse_kernel=1),
     "one_level_fuse1_stem1": dict(unet_channels=(16,), fuse_kernel=1, stem_kernel=1),
+    # the up paths add their skip features instead of concatenating them: the two
+    # full-resolution fusions read 16 channels instead of 32
+    "skip_sum": dict(skip_fusion="sum"),
 }
 
 

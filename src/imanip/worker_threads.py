@@ -1,29 +1,45 @@
-"""One core per simulation worker: torch's intra-op threads and numpy's BLAS pool.
+"""One core per simulation worker: torch's intra-op threads and the BLAS pools of numpy and scipy.
 
 An evaluation or recording worker is one of the machine's cores. Torch is told so with
-``torch.set_num_threads``, but numpy's OpenBLAS keeps its own pool, one thread per core,
-which the planner's and the simulator's small matrix calls wake at every control step:
-measured on a 2-core AMD EPYC, one evaluation process used 1.94 cores for 7.2 s of
-episodes, 1.04 with one BLAS thread, in the same wall time. Two workers' spare BLAS
-threads then compete with the other worker for its core.
+``torch.set_num_threads``, but numpy's OpenBLAS keeps its own pool, one thread per core
+(and scipy, which the motion planner's time parametrisation loads, a second one), which
+the planner's and the simulator's small matrix calls wake at every control step: one
+evaluation process used 1.95 cores for its episodes, 1.04 with one BLAS thread, for 8 %
+more wall time (``benchmarks/worker_cpu.py``). Beside a second worker, those spare
+threads take their core from it.
 """
 
 from __future__ import annotations
 
+import os
 from contextlib import contextmanager
 
 import torch
 from threadpoolctl import threadpool_limits
 
 
+def _load_blas_libraries() -> None:
+    # threadpoolctl limits the pools of libraries already loaded: load scipy's now, which
+    # mplib's path parametrisation (toppra) would otherwise bring in unlimited later.
+    try:
+        import scipy.linalg  # noqa: F401
+    except ImportError:
+        pass
+
+
 def one_core() -> None:
-    """For a worker process: one torch thread and one BLAS thread from now on."""
+    """For a worker process: one torch thread and one thread in every BLAS pool from now on."""
+    # a BLAS library loaded later still (not scipy's) reads these when it starts
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
+    _load_blas_libraries()
     threadpool_limits(limits=1, user_api="blas")
 
 
 @contextmanager
 def blas_threads(limit: int = 1):
-    """Numpy's BLAS pools at ``limit`` threads inside the block, as they were after it."""
+    """Numpy's and scipy's BLAS pools at ``limit`` threads inside the block, as they were after it."""
+    _load_blas_libraries()
     with threadpool_limits(limits=limit, user_api="blas"):
         yield

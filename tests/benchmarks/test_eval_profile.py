@@ -6,13 +6,18 @@ import pytest
 from benchmark_scripts import load_benchmark
 
 
-@pytest.mark.slow
-@pytest.mark.sim
-def test_splits_the_episodes_seconds_by_stage(simulator, tmp_path, capsys):
+@pytest.fixture
+def untrained_policy(tmp_path):
     from imanip.training.checkpoint import save_policy
     from imanip.models.factory import make_policy
 
-    path = save_policy(make_policy("cpu", seed=0), tmp_path / "policy.pt", skills=["open_drawer"])
+    return save_policy(make_policy("cpu", seed=0), tmp_path / "policy.pt", skills=["open_drawer"])
+
+
+@pytest.mark.slow
+@pytest.mark.sim
+def test_splits_the_episodes_seconds_by_stage(simulator, untrained_policy, capsys):
+    path = untrained_policy
     bench = load_benchmark("eval_profile")
     assert bench.main([str(path), "--skills", "open_drawer", "--episodes", "1", "--max-keyframes", "2"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -23,3 +28,16 @@ def test_splits_the_episodes_seconds_by_stage(simulator, tmp_path, capsys):
     assert 0 < seconds["policy_forward"] < seconds["episode"] and 0 < seconds["render"] < seconds["episode"]
     assert seconds["control_steps"] <= seconds["move"] <= seconds["episode"]
     assert all(0.0 <= v <= 1.0 for v in out["share"].values())
+
+
+@pytest.mark.slow
+@pytest.mark.sim
+def test_worker_cpu_times_the_same_episodes_with_and_without_the_blas_limit(simulator, untrained_policy, capsys):
+    path = untrained_policy
+    bench = load_benchmark("worker_cpu")
+    assert bench.main([str(path), "--skill", "open_drawer", "--episodes", "1", "--max-keyframes", "2"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(out["runs"]) == {"blas_default", "blas_one_thread"} and out["blas_pools"]
+    for run in out["runs"].values():
+        assert run["wall_s"] > 0 and run["cpu_s"] > 0 and len(run["outcomes"]) == 1
+    assert all(1 <= n <= 2 for run in out["runs"].values() for n in run["keyframes"])

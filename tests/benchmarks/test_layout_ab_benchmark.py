@@ -35,3 +35,11 @@ def test_conv_backward_splits_each_layer_by_pass(capsys):
         for layout in ("channels_last", "contiguous"):
             assert {"forward_ms", "input_grad_ms", "weight_grad_ms"} <= set(layer[layout])
             assert all(layer[layout][k] > 0 for k in ("forward_ms", "input_grad_ms", "weight_grad_ms"))
+
+
+def test_optimizer_step_times_each_kernel(capsys):
+    bench = load_benchmark("optimizer_step")
+    assert bench.main(["--threads", "1", "--repeats", "1"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert {"Adam_loop", "Adam_foreach", "Adam_fused", "AdamW_fused"} <= set(out["ms"])
+    assert all(v > 0 for v in out["ms"].values()) and out["tensors"] > 100

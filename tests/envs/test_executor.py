@@ -78,6 +78,17 @@ def test_nearest_ik_keeps_mplibs_nearest_solution_and_random_stream(executor, ne
     rng, rand = np.random.default_rng(1), _libc_rand()
     p0, q0 = executor.tcp_pose()
     shortcuts = 0
+
+    class CountedSolves:  # the planner's kinematics model, counting the IK solves made through it
+        def __init__(self, model):
+            self.model, self.solves = model, 0
+
+        def compute_IK_CLIK(self, *args):
+            self.solves += 1
+            return self.model.compute_IK_CLIK(*args)
+
+        def __getattr__(self, name):
+            return getattr(self.model, name)
     for trial in range(12):
         if near:  # the executor's last correction: a few millimetres from where the path ended
             p, q = p0 + rng.normal(scale=0.003, size=3), q0
@@ -86,17 +97,22 @@ def test_nearest_ik_keeps_mplibs_nearest_solution_and_random_stream(executor, ne
         goal = planner.transform_goal_to_wrt_base(np.concatenate([p, q]))
         seed = executor.qpos()
         outcomes = []
+        counted = CountedSolves(planner.pinocchio_model)
         for solve in (lambda: planner.IK(goal.copy(), seed.copy()), lambda: nearest_ik(planner, goal.copy(), seed.copy())):
             seed_planning(trial)
-            status, solutions = solve()
+            planner.pinocchio_model, counted.solves = counted, 0
+            try:
+                status, solutions = solve()
+            finally:
+                planner.pinocchio_model = counted.model
             best = min(solutions, key=lambda s: float(np.linalg.norm(s[idx] - seed[idx]))) if solutions else None
-            outcomes.append((status, best, rand()))
-        (status_a, best_a, next_a), (status_b, best_b, next_b) = outcomes
-        assert status_a == status_b and next_a == next_b
+            outcomes.append((status, best, rand(), counted.solves))
+        (status_a, best_a, next_a, solves_a), (status_b, best_b, next_b, solves_b) = outcomes
+        assert status_a == status_b and next_a == next_b and solves_a == 20
         if best_a is None:
             assert best_b is None
         else:
             np.testing.assert_array_equal(best_a, best_b)
-            shortcuts += np.linalg.norm(best_a[idx] - seed[idx]) < 0.05
+        shortcuts += solves_b == 1
     if near:
-        assert shortcuts == 12  # the case the shortcut is for
+        assert shortcuts == 12  # the case the shortcut is for: one solve instead of twenty

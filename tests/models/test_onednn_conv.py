@@ -48,14 +48,18 @@ def test_a_pointwise_kernel_keeps_pytorchs_choice():
 
 
 @pytest.mark.parametrize("channels_last,grad", [(False, True), (True, True), (True, False)])
-def test_transposed_outputs_and_gradients_match_nn_conv_transpose3d(channels_last, grad):
-    from imanip.models.conv import ConvTranspose3d
+def test_transposed_outputs_and_gradients_match_nn_conv_transpose3d(channels_last, grad, monkeypatch):
+    import imanip.models.conv as conv
 
+    calls = []
+    op = conv._transposed
+    monkeypatch.setattr(conv, "_transposed", lambda *a: calls.append(1) or op(*a))
     torch.manual_seed(0)
-    ours = ConvTranspose3d(8, 4, 3, stride=2, padding=1)
+    ours = conv.ConvTranspose3d(8, 4, 3, stride=2, padding=1)
     ref = nn.ConvTranspose3d(8, 4, 3, stride=2, padding=1)
     ref.load_state_dict(ours.state_dict())
-    x = torch.randn(2, 8, 5, 5, 5)
+    # one sample and a 3^3 kernel: the case PyTorch sends to its native kernel
+    x = torch.randn(1, 8, 5, 5, 5)
     if channels_last:
         x = x.contiguous(memory_format=torch.channels_last_3d)
     xa, xb = x.clone().requires_grad_(grad), x.clone().requires_grad_(grad)
@@ -63,16 +67,26 @@ def test_transposed_outputs_and_gradients_match_nn_conv_transpose3d(channels_las
     for size in ((9, 9, 9), (10, 10, 10)):
         with torch.set_grad_enabled(grad):
             ya, yb = ours(xa, output_size=size), ref(xb, output_size=size)
-        assert ya.shape == yb.shape == (2, 4, *size) and torch.allclose(ya, yb, atol=1e-5)
-        # a channels-last input gives a channels-last output, which the next oneDNN layer
-        # reads without a reorder (PyTorch's own kernel returns a contiguous one)
+        assert ya.shape == yb.shape == (1, 4, *size) and torch.allclose(ya, yb, atol=1e-5)
+        # channels-last in, channels-last out: the next oneDNN layer reads it without a reorder
         assert ya.is_contiguous(memory_format=torch.channels_last_3d) == channels_last
+    assert len(calls) == 2  # oneDNN's kernel ran, not the fallback
     if grad:
+        assert type(ya.grad_fn).__name__ == "_OneDNNTransposedBackward"
         ya.square().sum().backward()
         yb.square().sum().backward()
         assert torch.allclose(xa.grad, xb.grad, atol=1e-4)
         assert torch.allclose(ours.weight.grad, ref.weight.grad, rtol=1e-4, atol=1e-3)
         assert torch.allclose(ours.bias.grad, ref.bias.grad, rtol=1e-4, atol=1e-3)
+
+
+def test_a_transposed_layer_with_only_its_bias_trainable_still_gets_the_bias_gradient():
+    from imanip.models.conv import ConvTranspose3d
+
+    layer = ConvTranspose3d(4, 2, 3, stride=2, padding=1)
+    layer.weight.requires_grad_(False)
+    layer(torch.randn(1, 4, 3, 3, 3)).sum().backward()
+    assert layer.bias.grad is not None and torch.allclose(layer.bias.grad, torch.full((2,), 125.0))
 
 
 def test_a_pointwise_kernel_on_channels_last_input_keeps_the_layout():

@@ -222,3 +222,20 @@ def test_per_voxel_stem_and_fusion_build_run_and_are_checked():
     for name, bad in (("stem_kernel", 2), ("fuse_kernel", 0)):
         with pytest.raises(ValueError, match=f"{name} must be a positive odd int"):
             tiny_config(**{name: bad}).validate()
+
+
+def test_summed_skip_features_halve_the_fusions_input_and_are_checked():
+    """skip_fusion='sum': both up paths add the skip features of their level, so the two
+    full-resolution fusions read as many channels as one side has, not both sides'."""
+    cfg = tiny_config(skip_fusion="sum", decoder_up_dim=8)
+    policy = VoxelPolicy(cfg)
+    assert policy.voxel_encoder.up[0].fuse[0].in_channels == cfg.unet_channels[0]
+    assert policy.decoder.fuse[0].in_channels == cfg.voxel_feat_dim
+    default = VoxelPolicy(tiny_config(decoder_up_dim=8))
+    assert default.voxel_encoder.up[0].fuse[0].in_channels == 2 * cfg.unet_channels[0]
+    assert default.decoder.fuse[0].in_channels == 2 * cfg.voxel_feat_dim
+    _check_outputs(VoxelPolicyModule(policy)(make_batch(batch=2)), 2, cfg.voxel_size, cfg.head_hidden)
+    with pytest.raises(ValueError, match="skip_fusion must be one of"):
+        tiny_config(skip_fusion="max").validate()
+    with pytest.raises(ValueError, match="decoder_up_dim .* must equal voxel_feat_dim"):
+        tiny_config(skip_fusion="sum", decoder_up_dim=4).validate()

@@ -161,3 +161,15 @@ def test_adam_on_cpu_takes_the_fused_kernel_and_trains_as_the_loop_does(tmp_path
     loop.fit(resume=False)
     a, b = fused.module.policy.state_dict(), loop.module.policy.state_dict()
     assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-5) for k in a)
+
+
+def test_a_resumed_trainer_keeps_its_own_adam_kernel_whatever_the_checkpoint_used(tmp_path, monkeypatch):
+    fused_built = _trainer(tmp_path, steps=4, name="loop.pt")
+    fused_built.fit(resume=False, stop_after=2)
+    assert fused_built.optimizer.param_groups[0].get("fused") is True  # written by a fused trainer
+    monkeypatch.setattr(StageTrainer, "_fused", lambda self: {})  # resumed where the kernel is missing
+    resumed = _trainer(tmp_path, steps=4, name="loop.pt")
+    assert resumed.try_resume() and resumed.step == 2
+    assert not resumed.optimizer.param_groups[0].get("fused")
+    resumed.fit(resume=False)
+    assert resumed.step == 4 and all(torch.isfinite(p).all() for p in resumed.module.policy.parameters())

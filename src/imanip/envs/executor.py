@@ -288,14 +288,15 @@ IK_UNIQUE = 0.1
 
 
 def nearest_ik(planner, goal_pose: np.ndarray, seed: np.ndarray, restarts: int = 20, threshold: float = 1e-3):
-    """mplib 0.1's ``Planner.IK`` (the same solutions, in the same order, the same draws of
+    """mplib 0.1's ``Planner.IK`` (its status, its solutions in its order, the same draws of
     its random restarts) for a caller that keeps the solution nearest to ``seed``, with one
     shortcut: when the solution from the seed itself lies within half of mplib's uniqueness
     distance of the seed, no restart can replace it (a nearer one would lie within that
-    distance of it, and mplib drops it as a duplicate), so the restarts' solves are skipped
-    and only their random draws are made, leaving the process's random stream where the full
-    call leaves it. That is the case of the executor's last correction at the end of a
-    path, a few millimetres from the goal: half of its inverse kinematics."""
+    distance of it, and mplib drops it as a duplicate), so the restarts' solves are skipped,
+    only their random draws are made (the process's random stream ends where mplib's call
+    leaves it), and that one solution is returned. That is the case of the executor's
+    correction at the end of every path, a few millimetres from the goal, and of any goal
+    that close to the arm's pose."""
 
     model, world = planner.pinocchio_model, planner.planning_world
     index = planner.link_name_2_idx[planner.move_group]

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 from .rotation import num_rotation_bins
-from .voxel_encoder import CONV_NORMS
+from .voxel_encoder import CONV_NORMS, SKIP_FUSIONS
 from .voxelizer import bounds_tuple
 
 LANGUAGE_ENCODERS = ("token_embedding", "sentence_transformer", "clip")
@@ -61,6 +61,10 @@ class PolicyConfig:
     # the full-resolution 3^3 convolutions are most of a CPU training step)
     stem_kernel: int = 3
     fuse_kernel: int = 3
+    # how an up path meets the skip features of its level before the fusion convolution
+    # (the UNet's up path and the decoder's): "concat" (U-Net's, PerAct's decoder) or "sum"
+    # (half the fusion's input channels; the decoder's then needs decoder_up_dim == voxel_feat_dim)
+    skip_fusion: str = "concat"
     # normalisation after each 3x3x3 convolution (UNet and decoder fusion): "group" or
     # None (PerAct's). GroupNorm learned translation ~4x faster here (docs/results.md).
     conv_norm: Optional[str] = "group"
@@ -215,5 +219,10 @@ class PolicyConfig:
             value = getattr(self, name)
             if int(value) != value or value < 1 or value % 2 == 0:
                 fail(f"{name} must be a positive odd int (1, 3, ...), got {value!r}")
+        if self.skip_fusion not in SKIP_FUSIONS:
+            fail(f"skip_fusion must be one of {SKIP_FUSIONS}, got {self.skip_fusion!r}")
+        if self.skip_fusion == "sum" and self.decoder_up_dim != self.voxel_feat_dim:
+            fail(f"skip_fusion='sum' adds the decoder's up-sampled tokens to the voxel features, so decoder_up_dim "
+                 f"({self.decoder_up_dim}) must equal voxel_feat_dim ({self.voxel_feat_dim})")
         self.rotation_bins  # raises for a resolution that does not divide 360
         return self

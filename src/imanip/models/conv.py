@@ -9,9 +9,9 @@ several samples already took oneDNN; their results do not change.
 
 The native kernels also hand back a contiguous tensor whatever the input's layout, so one
 native layer in a channels-last network (a pointwise head, the transposed convolution of
-an up path) made the next oneDNN layer reorder its whole input first: at batch 1 those
-reorders were a fifth of the policy's forward pass. Pointwise convolutions on channels-last
-input and transposed convolutions therefore take oneDNN as well.
+an up path, at batch 1) made the next oneDNN layer reorder its whole input first: at batch 1
+those reorders were a fifth of the policy's forward pass. Pointwise convolutions on
+channels-last input and transposed convolutions therefore take oneDNN as well.
 """
 
 from __future__ import annotations
@@ -91,16 +91,18 @@ class _OneDNNTransposed(torch.autograd.Function):
 
 class ConvTranspose3d(nn.ConvTranspose3d):
     """``nn.ConvTranspose3d`` (same parameters and state dict) whose float32 CPU forward
-    goes through oneDNN: PyTorch's own CPU kernel for it is the native one at any batch,
-    about half as fast, and returns a contiguous tensor. The backward is PyTorch's."""
+    goes through oneDNN. PyTorch takes oneDNN for a transposed convolution with several
+    samples or a kernel wider than 3, but its native kernel for one sample and a 3^3 kernel
+    (the UNet's up path in an episode): twice as slow, and it returns a contiguous tensor.
+    The backward is PyTorch's."""
 
     def forward(self, x: Tensor, output_size: Optional[Sequence[int]] = None) -> Tensor:
-        if (_transpose_op() is None or self.padding_mode != "zeros" or x.dim() != 5 or not _onednn_ready(x)
-                or self.weight.dtype != torch.float32):
+        if (self.padding_mode != "zeros" or x.dim() != 5 or not _onednn_ready(x) or self.weight.dtype != torch.float32
+                or _transpose_op() is None):
             return super().forward(x, output_size=output_size)
         output_padding = self._output_padding(x, output_size, self.stride, self.padding, self.kernel_size, 3,
                                               self.dilation)
         conf = (list(self.padding), list(output_padding), list(self.stride), list(self.dilation), self.groups)
-        if torch.is_grad_enabled() and (x.requires_grad or self.weight.requires_grad):
+        if torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in (x, self.weight, self.bias)):
             return _OneDNNTransposed.apply(x, self.weight, self.bias, *conf)
         return _transposed(x, self.weight, self.bias, *conf)

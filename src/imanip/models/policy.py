@@ -104,7 +104,7 @@ class VoxelPolicy(nn.Module):
         self.config = cfg
         self.voxelizer = Voxelizer(cfg.scene_bounds, cfg.voxel_size)
         self.voxel_encoder = VoxelUNet3D(NUM_VOXEL_CHANNELS, cfg.unet_channels, cfg.voxel_feat_dim, norm=cfg.conv_norm,
-                                         stem_kernel=cfg.stem_kernel)
+                                         stem_kernel=cfg.stem_kernel, skip_fusion=cfg.skip_fusion)
         self.language_encoder = language_encoder if language_encoder is not None else build_language_encoder(cfg)
         if cfg.encoder_film:
             # after the language encoder, whose width it needs (the order keeps the
@@ -147,6 +147,7 @@ class VoxelPolicy(nn.Module):
             local_features=cfg.local_features,
             language_dim=self.language_encoder.dim if cfg.language_film else 0,
             fuse_kernel=cfg.fuse_kernel,
+            skip_fusion=cfg.skip_fusion,
         )
         if cfg.channels_last:
             for conv_stack in (self.voxel_encoder, self.patchify, self.decoder):

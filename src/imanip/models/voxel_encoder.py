@@ -16,6 +16,8 @@ from .conv import Conv3d, ConvTranspose3d
 # still computes exactly what it computed when it was frozen (BatchNorm would drift).
 _SLOPE = 0.02
 CONV_NORMS = (None, "group")
+#: how an up path meets its level's skip features: concatenated, or added (half the fusion's input)
+SKIP_FUSIONS = ("concat", "sum")
 
 
 def group_count(channels: int) -> int:
@@ -50,19 +52,27 @@ def conv3d_block(cin: int, cout: int, kernel: int = 3, stride: int = 1, norm: Op
     return nn.Sequential(*layers)
 
 
+def fuse_skip(x: Tensor, skip: Tensor, how: str) -> Tensor:
+    """The up path's features and the skip features of the same level, as the fusion reads them."""
+    return x + skip.to(x.dtype) if how == "sum" else torch.cat([x, skip.to(x.dtype)], dim=1)
+
+
 class _Up(nn.Module):
     """Double the resolution, then fuse with the skip features of that level."""
 
-    def __init__(self, cin: int, cskip: int, cout: int, norm: Optional[str] = None):
+    def __init__(self, cin: int, cskip: int, cout: int, norm: Optional[str] = None, skip_fusion: str = "concat"):
         super().__init__()
+        if skip_fusion not in SKIP_FUSIONS:
+            raise ValueError(f"VoxelUNet3D: skip_fusion must be one of {SKIP_FUSIONS}, got {skip_fusion!r}")
+        self.skip_fusion = skip_fusion
         self.up = ConvTranspose3d(cin, cskip, kernel_size=3, stride=2, padding=1)
         self.act = nn.LeakyReLU(_SLOPE, inplace=True)
-        self.fuse = conv3d_block(2 * cskip, cout, norm=norm)
+        self.fuse = conv3d_block(cskip if skip_fusion == "sum" else 2 * cskip, cout, norm=norm)
 
     def forward(self, x: Tensor, skip: Tensor) -> Tensor:
         # output_size resolves odd sizes (e.g. 25 -> 13 -> 25) exactly.
         x = self.act(self.up(x, output_size=skip.shape[-3:]))
-        return self.fuse(torch.cat([x, skip], dim=1))
+        return self.fuse(fuse_skip(x, skip, self.skip_fusion))
 
 
 class VoxelUNet3D(nn.Module):
@@ -82,7 +92,8 @@ class VoxelUNet3D(nn.Module):
     """
 
     def __init__(self, in_channels: int = 10, channels: Sequence[int] = (16, 32, 64), out_channels: int = 64,
-                 norm: Optional[str] = None, language_dim: int = 0, stem_kernel: int = 3):
+                 norm: Optional[str] = None, language_dim: int = 0, stem_kernel: int = 3,
+                 skip_fusion: str = "concat"):
         super().__init__()
         channels = [int(c) for c in channels]
         if not channels:
@@ -98,7 +109,8 @@ class VoxelUNet3D(nn.Module):
             for i in range(1, len(channels))
         )
         self.up = nn.ModuleList(
-            _Up(channels[i], channels[i - 1], channels[i - 1], norm=norm) for i in range(len(channels) - 1, 0, -1)
+            _Up(channels[i], channels[i - 1], channels[i - 1], norm=norm, skip_fusion=skip_fusion)
+            for i in range(len(channels) - 1, 0, -1)
         )
         self.head = nn.Sequential(Conv3d(channels[0], out_channels, 1), nn.LeakyReLU(_SLOPE, inplace=True))
         self.channels = channels

@@ -267,9 +267,8 @@ class StageTrainer:
 
     def _fused(self) -> dict:
         # One fused kernel over every parameter instead of the per-tensor Python loop PyTorch
-        # picks on CPU: for the cpu size's 166 tensors 2.7 ms a step against 11.3 ms (2-core
-        # AMD EPYC, two threads), what benchmarks/train_step.py's Adam always used. Only for
-        # the devices and dtypes the fused kernel takes; a resumed run keeps its checkpoint's choice.
+        # picks on CPU (benchmarks/optimizer_step.py; what benchmarks/train_step.py's Adam
+        # always used). Only for the devices and dtypes the fused kernel takes.
         ok = all(p.device.type in ("cpu", "cuda") and p.dtype in (torch.float32, torch.float16, torch.bfloat16)
                  and not p.is_sparse for p in self.params)
         return {"fused": True} if ok and len({p.device.type for p in self.params}) == 1 else {}
@@ -287,6 +286,22 @@ class StageTrainer:
                 # a torch without the fused kernel for this device (CPU's came in 2.4)
                 return kind(self.params, lr=c.lr, weight_decay=c.weight_decay)
         return torch.optim.SGD(self.params, lr=c.lr, momentum=0.9, weight_decay=c.weight_decay)
+
+    def _load_optimizer(self, saved: dict) -> None:
+        """The saved moments and steps, under the kernel this trainer chose: PyTorch would take
+        the checkpoint's ``fused`` flag, which a torch or device without the fused kernel
+        refuses at the first step."""
+        chosen = [group.get("fused") for group in self.optimizer.param_groups]
+        self.optimizer.load_state_dict(saved)
+        for group, fused in zip(self.optimizer.param_groups, chosen):
+            if "fused" not in group:
+                continue
+            group["fused"] = fused
+            for p in group["params"]:
+                step = self.optimizer.state.get(p, {}).get("step")
+                if torch.is_tensor(step):
+                    # the fused kernel keeps its step count on the parameter's device, the loop on the CPU
+                    self.optimizer.state[p]["step"] = step.to(p.device if fused else "cpu", torch.float32)
 
     def _lr_factor(self, step: int) -> float:
         c = self.config
@@ -326,7 +341,7 @@ class StageTrainer:
 
     def load_state_dict(self, state: dict) -> None:
         self.module.policy.load_state_dict(state["policy"]["state_dict"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        self._load_optimizer(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.step = int(state["step"])
         self.history = list(state["history"])
