@@ -1,4 +1,5 @@
-"""benchmarks/eval_profile.py: an evaluation episode's seconds, split by stage."""
+"""benchmarks/eval_profile.py (an evaluation episode's seconds, split by stage) and
+benchmarks/worker_cpu.py (the cores an evaluation process uses, with and without the BLAS limit)."""
 
 import json
 
@@ -14,13 +15,17 @@ def untrained_policy(tmp_path):
     return save_policy(make_policy("cpu", seed=0), tmp_path / "policy.pt", skills=["open_drawer"])
 
 
+def _printed(name: str, args: list, capsys) -> dict:
+    """benchmarks/<name>.py run on ``args``: the JSON object it printed last."""
+    assert load_benchmark(name).main(args) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
 @pytest.mark.slow
 @pytest.mark.sim
 def test_splits_the_episodes_seconds_by_stage(simulator, untrained_policy, capsys):
-    path = untrained_policy
-    bench = load_benchmark("eval_profile")
-    assert bench.main([str(path), "--skills", "open_drawer", "--episodes", "1", "--max-keyframes", "2"]) == 0
-    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    out = _printed("eval_profile", [str(untrained_policy), "--skills", "open_drawer", "--episodes", "1",
+                                    "--max-keyframes", "2"], capsys)
     (episode,) = out["episodes"]["open_drawer"]
     assert 1 <= episode["keyframes"] <= 2 and out["keyframes"] == episode["keyframes"]
     seconds = out["seconds"]
@@ -33,10 +38,8 @@ def test_splits_the_episodes_seconds_by_stage(simulator, untrained_policy, capsy
 @pytest.mark.slow
 @pytest.mark.sim
 def test_worker_cpu_times_the_same_episodes_with_and_without_the_blas_limit(simulator, untrained_policy, capsys):
-    path = untrained_policy
-    bench = load_benchmark("worker_cpu")
-    assert bench.main([str(path), "--skill", "open_drawer", "--episodes", "1", "--max-keyframes", "2"]) == 0
-    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    out = _printed("worker_cpu", [str(untrained_policy), "--skill", "open_drawer", "--episodes", "1",
+                                  "--max-keyframes", "2"], capsys)
     assert set(out["runs"]) == {"blas_default", "blas_one_thread"} and out["blas_pools"]
     for run in out["runs"].values():
         assert run["wall_s"] > 0 and run["cpu_s"] > 0 and len(run["outcomes"]) == 1
