@@ -11,6 +11,7 @@ picture. The pools are numpy's and scipy's OpenBLAS (``imanip.worker_threads``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 
@@ -42,13 +43,9 @@ def main(argv=None) -> int:
                              for pool in threadpool_info() if pool["user_api"] == "blas"]
         for name, limit in (("blas_default", None), ("blas_one_thread", 1)):
             wall0, cpu0 = time.perf_counter(), time.process_time()
-            if limit is None:
+            with blas_threads(limit) if limit else contextlib.nullcontext():
                 rows = [_episode_row(module, env, args.skill, i, EVAL_SEED_BASE, max_keyframes=args.max_keyframes)
                         for i in range(1, args.episodes + 1)]
-            else:
-                with blas_threads(limit):
-                    rows = [_episode_row(module, env, args.skill, i, EVAL_SEED_BASE, max_keyframes=args.max_keyframes)
-                            for i in range(1, args.episodes + 1)]
             wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
             out["runs"][name] = {"wall_s": round(wall, 2), "cpu_s": round(cpu, 2), "cores_used": round(cpu / wall, 2),
                                  "outcomes": [bool(r[1]) for r in rows], "keyframes": [int(r[2]) for r in rows]}

@@ -31,7 +31,8 @@ def _onednn_ready(x: Tensor) -> bool:
             and torch.backends.mkldnn.enabled and not torch.is_autocast_enabled("cpu"))
 
 
-def _channels_last(x: Tensor) -> bool:
+def channels_last(x: Tensor) -> bool:
+    """Laid out channels-last (and not also contiguous, as a tensor with one voxel is)."""
     return x.is_contiguous(memory_format=torch.channels_last_3d) and not x.is_contiguous()
 
 
@@ -41,7 +42,7 @@ class Conv3d(nn.Conv3d):
 
     def forward(self, x: Tensor) -> Tensor:
         if (self.padding_mode == "zeros" and isinstance(self.padding, tuple) and x.dim() == 5
-                and (max(self.kernel_size) > 1 or _channels_last(x))
+                and (max(self.kernel_size) > 1 or channels_last(x))
                 and _onednn_ready(x) and self.weight.dtype == torch.float32):
             return torch.mkldnn_convolution(x, self.weight, self.bias, self.padding, self.stride, self.dilation,
                                             self.groups)

@@ -39,7 +39,7 @@ from torch import Tensor, nn
 from .conv import Conv3d, ConvTranspose3d
 from .patching import tokens_to_grid
 from .conditioning import LanguageFiLM
-from .voxel_encoder import SKIP_FUSIONS, conv3d_block, fuse_skip
+from .voxel_encoder import conv3d_block, fuse_skip, fused_width
 from .voxelizer import argmax_voxel, gather_voxels
 
 _SLOPE = 0.02
@@ -84,9 +84,6 @@ class ActionDecoder(nn.Module):
         super().__init__()
         if fuse_kernel < 1 or fuse_kernel % 2 == 0:
             raise ValueError(f"ActionDecoder: fuse_kernel must be a positive odd int, got {fuse_kernel!r}")
-        if skip_fusion not in SKIP_FUSIONS or (skip_fusion == "sum" and up_dim != skip_dim):
-            raise ValueError(f"ActionDecoder: skip_fusion must be one of {SKIP_FUSIONS} ('sum' with up_dim == skip_dim), "
-                             f"got {skip_fusion!r} with up_dim={up_dim}, skip_dim={skip_dim}")
         self.skip_fusion = skip_fusion
         self.voxel_size = voxel_size
         self.grid_patches = voxel_size // patch_size
@@ -95,7 +92,7 @@ class ActionDecoder(nn.Module):
             ConvTranspose3d(token_dim, up_dim, kernel_size=patch_size, stride=patch_size),
             nn.LeakyReLU(_SLOPE, inplace=True),
         )
-        self.fuse = conv3d_block(up_dim if skip_fusion == "sum" else up_dim + skip_dim, dim, kernel=fuse_kernel,
+        self.fuse = conv3d_block(fused_width(up_dim, skip_dim, skip_fusion, "ActionDecoder"), dim, kernel=fuse_kernel,
                                  norm=conv_norm)
         self.language_film = LanguageFiLM(language_dim, dim) if language_dim else None
         self.proprio_dim = int(proprio_dim)

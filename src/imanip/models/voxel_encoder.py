@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from .conditioning import LanguageFiLM
-from .conv import Conv3d, ConvTranspose3d
+from .conv import Conv3d, ConvTranspose3d, channels_last
 
 # PerAct's convolutions use leaky ReLU and no normalisation. Without it the stacks here
 # learned translation about four times slower (benchmarks/learning.py, docs/results.md),
@@ -36,8 +36,7 @@ class GroupNorm3d(nn.GroupNorm):
     round_trip_dtypes = (torch.bfloat16, torch.float16)
 
     def forward(self, x: Tensor) -> Tensor:
-        if (x.dim() == 5 and x.dtype in self.round_trip_dtypes and not x.is_contiguous()
-                and x.is_contiguous(memory_format=torch.channels_last_3d)):
+        if x.dim() == 5 and x.dtype in self.round_trip_dtypes and channels_last(x):
             return super().forward(x.contiguous()).contiguous(memory_format=torch.channels_last_3d)
         return super().forward(x)
 
@@ -52,6 +51,15 @@ def conv3d_block(cin: int, cout: int, kernel: int = 3, stride: int = 1, norm: Op
     return nn.Sequential(*layers)
 
 
+def fused_width(up: int, skip: int, how: str, owner: str) -> int:
+    """The fusion's input channels after :func:`fuse_skip`; an unknown way, or a sum of
+    unequal widths, is refused naming ``owner``."""
+    if how not in SKIP_FUSIONS or (how == "sum" and up != skip):
+        raise ValueError(f"{owner}: skip_fusion must be one of {SKIP_FUSIONS} ('sum' of equal widths), "
+                         f"got {how!r} with widths {up} (up) and {skip} (skip)")
+    return up if how == "sum" else up + skip
+
+
 def fuse_skip(x: Tensor, skip: Tensor, how: str) -> Tensor:
     """The up path's features and the skip features of the same level, as the fusion reads them."""
     return x + skip.to(x.dtype) if how == "sum" else torch.cat([x, skip.to(x.dtype)], dim=1)
@@ -62,12 +70,10 @@ class _Up(nn.Module):
 
     def __init__(self, cin: int, cskip: int, cout: int, norm: Optional[str] = None, skip_fusion: str = "concat"):
         super().__init__()
-        if skip_fusion not in SKIP_FUSIONS:
-            raise ValueError(f"VoxelUNet3D: skip_fusion must be one of {SKIP_FUSIONS}, got {skip_fusion!r}")
         self.skip_fusion = skip_fusion
         self.up = ConvTranspose3d(cin, cskip, kernel_size=3, stride=2, padding=1)
         self.act = nn.LeakyReLU(_SLOPE, inplace=True)
-        self.fuse = conv3d_block(cskip if skip_fusion == "sum" else 2 * cskip, cout, norm=norm)
+        self.fuse = conv3d_block(fused_width(cskip, cskip, skip_fusion, "VoxelUNet3D"), cout, norm=norm)
 
     def forward(self, x: Tensor, skip: Tensor) -> Tensor:
         # output_size resolves odd sizes (e.g. 25 -> 13 -> 25) exactly.
