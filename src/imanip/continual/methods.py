@@ -139,15 +139,17 @@ def imanip_method() -> Method:
 def imanip_heads() -> Method:
     """iManip with a decoder of its own per new skill (beyond the paper, plugins/heads.py): the
     shared decoder, which iManip leaves trainable and through which a shared base forgets,
-    is frozen from the first incremental stage on."""
+    is frozen from the first incremental stage on, and the stage's prompts and W_Q/W_K columns
+    are read by the new skill's samples only: the old skills' outputs stay bit-identical (its
+    replay and distillation then train nothing an old skill reads)."""
     return Method("imanip_heads", imanip_method().plugins + (SkillHeads(),))
 
 
 def heads() -> Method:
     """iManip's growth and freezing with a decoder per new skill, without replay or distillation
-    (beyond the paper): under per-skill heads neither reaches a parameter that moves an old
-    skill's argmax, so both only cost the new skill (half of each batch, a teacher's forward
-    pass). Measured on B2-1N1: the old skills as with imanip_heads, steps 2.4x faster
+    (beyond the paper): under per-skill heads, which own the stage's prompts and W_Q/W_K columns,
+    no trainable parameter is read by an old skill's samples, so both would only cost the new
+    skill (half of each batch, a teacher's forward pass). Measured on B2-1N1: the old skills as with imanip_heads, steps 2.4x faster
     (docs/lab/2026-12-20-what-the-new-skill-needs.md)."""
     return Method("heads", (Prompts(16), Extension(8), Freeze("encoder+perceiver"), SkillHeads()))
 

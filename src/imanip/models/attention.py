@@ -22,7 +22,7 @@ input sequences of the Perceiver's cross-attentions.
 
 from __future__ import annotations
 
-from typing import List, Optional
+from typing import List, Optional, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -92,22 +92,21 @@ class Attention(nn.Module):
         return self.to_q.extra_features if self.extendable else 0
 
     def _qk_heads(self, x: Tensor, proj: nn.Module):
-        """Project and split into heads: (base (B,h,T,dim_head), extension or None).
+        """Project and split into heads: (base (B,h,T,dim_head), one tensor per extension block).
 
         Extension blocks are split into heads block by block, so a later extension
         never regroups the columns of an earlier one.
         """
         y = proj(x)
         if not isinstance(proj, ExtendableLinear) or not len(proj.extensions):
-            return split_heads(y, self.heads), None
+            return split_heads(y, self.heads), []
         parts = y.split(proj.split_sizes, dim=-1)
         base = split_heads(parts[0].contiguous(), self.heads)
-        extra = torch.cat([split_heads(p.contiguous(), self.heads) for p in parts[1:]], dim=-1)
-        return base, extra
+        return base, [split_heads(p.contiguous(), self.heads) for p in parts[1:]]
 
     # -- forward ------------------------------------------------------------------
     def project_keys_values(self, context: Tensor):
-        """Heads-split keys (base, extension or None) and values of a context."""
+        """Heads-split keys (base, one tensor per extension block) and values of a context."""
         k, k_extra = self._qk_heads(context, self.to_k)
         return k, k_extra, split_heads(self.to_v(context), self.heads)
 
@@ -117,27 +116,44 @@ class Attention(nn.Module):
         k: Tensor,
         v: Tensor,
         key_padding_mask: Optional[Tensor] = None,
-        q_extra: Optional[Tensor] = None,
-        k_extra: Optional[Tensor] = None,
+        q_extra: Sequence[Tensor] = (),
+        k_extra: Sequence[Tensor] = (),
+        extension_rows: Optional[Sequence[Optional[Tensor]]] = None,
     ) -> Tensor:
-        """q (B,h,T,d), k/v (B,h,S,d) -> (B,h,T,d); the ``*_extra`` parts are the
-        extension columns, which add ``q_extra . k_extra`` to the logits."""
+        """q (B,h,T,d), k/v (B,h,S,d) -> (B,h,T,d); ``*_extra``: the extension blocks'
+        columns, one tensor per block, each adding ``q_extra . k_extra`` to the logits.
+
+        ``extension_rows``: per block, None (every row reads it) or a (B,) bool mask of the
+        rows that do (a block owned by some skills); the other rows' logits are left as
+        they were, so their outputs stay bit-identical whatever the block has learned."""
         if self.extendable:
-            return self._attend_explicit(q, k, v, key_padding_mask, q_extra, k_extra)
+            return self._attend_explicit(q, k, v, key_padding_mask, list(q_extra), list(k_extra), extension_rows)
         mask = None if key_padding_mask is None else (~key_padding_mask)[:, None, None, :]
         return F.scaled_dot_product_attention(
             q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0, scale=self.scale
         )
 
-    def _attend_explicit(self, q, k, v, key_padding_mask, q_extra, k_extra) -> Tensor:
+    def _attend_explicit(self, q, k, v, key_padding_mask, q_extra, k_extra, extension_rows) -> Tensor:
         # Extendable layers compute the logits explicitly, always along the same path:
         # the fused kernel picks a different algorithm once an extension bias exists,
         # which would round the old logits differently. Here the old term is computed
         # identically before and after, and the new term is exactly zero at extension
         # (W_K_new = 0), so outputs stay bit-identical.
+        rows = list(extension_rows) if extension_rows is not None else [None] * len(q_extra)
+        if len(rows) != len(q_extra):
+            raise ValueError(f"Attention: {len(rows)} extension row masks for {len(q_extra)} extension blocks")
         logits = torch.matmul(q, k.transpose(-1, -2)) * self.scale
-        if q_extra is not None:
-            logits = logits + torch.matmul(q_extra, k_extra.transpose(-1, -2)) * self.scale
+        # The blocks every row reads go through one matmul, as they always did.
+        shared = [j for j, r in enumerate(rows) if r is None]
+        if shared:
+            qe = torch.cat([q_extra[j] for j in shared], dim=-1)
+            ke = torch.cat([k_extra[j] for j in shared], dim=-1)
+            logits = logits + torch.matmul(qe, ke.transpose(-1, -2)) * self.scale
+        for j, r in enumerate(rows):
+            if r is None or not bool(r.any()):
+                continue
+            term = torch.matmul(q_extra[j], k_extra[j].transpose(-1, -2)) * self.scale
+            logits = torch.where(r.reshape(-1, 1, 1, 1), logits + term, logits)
         if key_padding_mask is not None:
             logits = logits.masked_fill(key_padding_mask[:, None, None, :], float("-inf"))
         weights = logits.float().softmax(dim=-1).to(v.dtype)
@@ -145,12 +161,14 @@ class Attention(nn.Module):
             weights = F.dropout(weights, p=self.dropout)
         return torch.matmul(weights, v)
 
-    def forward(self, x: Tensor, context: Optional[Tensor] = None, key_padding_mask: Optional[Tensor] = None) -> Tensor:
-        """x (B, T, query_dim), context (B, S, context_dim), key_padding_mask (B, S) True = ignore."""
+    def forward(self, x: Tensor, context: Optional[Tensor] = None, key_padding_mask: Optional[Tensor] = None,
+                extension_rows: Optional[Sequence[Optional[Tensor]]] = None) -> Tensor:
+        """x (B, T, query_dim), context (B, S, context_dim), key_padding_mask (B, S) True = ignore;
+        ``extension_rows`` as :meth:`attend`'s."""
         context = x if context is None else context
         q, q_extra = self._qk_heads(x, self.to_q)
         k, k_extra, v = self.project_keys_values(context)
-        out = self.attend(q, k, v, key_padding_mask, q_extra, k_extra)
+        out = self.attend(q, k, v, key_padding_mask, q_extra, k_extra, extension_rows)
         return self.to_out(merge_heads(out))
 
 

@@ -60,10 +60,9 @@ class ExtendableLinear(nn.Module):
         base = self.base(x)
         if not len(self.extensions):
             return base
-        # The base block keeps its own matmul, so its output is bit-identical to the
-        # layer before extension (one fused GEMM could round differently).
-        extra = F.linear(x, torch.cat(list(self.extensions), dim=0))
-        return torch.cat([base, extra], dim=-1)
+        # Every block keeps its own matmul, so each block's output is bit-identical whatever
+        # blocks come after it (one fused GEMM over more columns can round differently).
+        return torch.cat([base, *(F.linear(x, w) for w in self.extensions)], dim=-1)
 
     def extra_repr(self) -> str:
         return f"in_features={self.in_features}, split_sizes={self.split_sizes}"

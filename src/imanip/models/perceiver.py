@@ -16,6 +16,10 @@ output projection), but each skill's prompt has its own softmax and a learned ga
 
     attn_out = softmax(q K_in^T) V_in + sum_s tanh(g_s) softmax(q K_s^T) V_s
 
+Skill heads (:meth:`ExtendablePerceiverIO.own`) make a new skill's prompt and its stage's
+W_Q/W_K columns private: only the rows routed to the owning skill read them, every other
+row computes exactly what it computed before they existed, whatever they learn.
+
 Why not one joint softmax over inputs and prompts: any prompt with non-zero attention
 weight would renormalise the weights of the old inputs, so outputs could not stay
 unchanged when a skill is added, and zero weight (a -inf logit) would never learn. The
@@ -52,8 +56,8 @@ class LatentBlock(nn.Module):
         self.ff_norm = nn.LayerNorm(dim)
         self.ff = FeedForward(dim, mult=ff_mult)
 
-    def forward(self, x: Tensor) -> Tensor:
-        x = x + self.attn(self.attn_norm(x))
+    def forward(self, x: Tensor, extension_rows=None) -> Tensor:
+        x = x + self.attn(self.attn_norm(x), extension_rows=extension_rows)
         return x + self.ff(self.ff_norm(x))
 
 
@@ -126,6 +130,11 @@ class ExtendablePerceiverIO(nn.Module):
 
         self.prompts = nn.ParameterDict()
         self.prompt_gates = nn.ParameterDict()
+        #: prompts read only by the rows routed to their skill (:meth:`own`); the others
+        #: are read by every row, as the paper has it
+        self.owned_prompts: set = set()
+        #: per extension block (in order), the skills whose rows alone read it, or None (all rows)
+        self.extension_owners: List[Optional[tuple]] = []
 
     # -- growth -------------------------------------------------------------------
     @property
@@ -155,17 +164,44 @@ class ExtendablePerceiverIO(nn.Module):
         new: List[nn.Parameter] = []
         for block in self.blocks:
             new += block.attn.extend(d_new)
+        self.extension_owners.append(None)
         return new
 
+    @property
+    def extension_blocks(self) -> int:
+        return len(self.extension_owners)
+
+    def own(self, skills: Sequence[str], prompts: Sequence[str] = (), extensions: Sequence[int] = ()) -> None:
+        """Make growth private to some skills: the prompts of ``prompts`` are read only by
+        the rows routed to that very skill, the extension blocks ``extensions`` only by rows
+        routed to one of ``skills`` (``forward``'s ``routes``). Every other row computes
+        exactly what it computed before, so the owned parts may learn without moving it."""
+        skills = tuple(validate_skill_name(s) for s in skills)
+        for name in prompts:
+            if name not in self.prompts:
+                raise ValueError(f"own: no prompt for skill {name!r}; prompts: {self.skills}")
+            if name not in skills:
+                raise ValueError(f"own: the prompt of {name!r} can only be owned by {name!r}, not by {list(skills)}")
+            if name in self.owned_prompts:
+                raise ValueError(f"own: the prompt of {name!r} is owned already")
+        for j in extensions:
+            if not 0 <= int(j) < self.extension_blocks:
+                raise ValueError(f"own: extension block {j} does not exist (there are {self.extension_blocks})")
+            if self.extension_owners[int(j)] is not None:
+                raise ValueError(f"own: extension block {j} is owned already by {list(self.extension_owners[int(j)])}")
+        self.owned_prompts.update(prompts)
+        for j in extensions:
+            self.extension_owners[int(j)] = skills
+
     # -- forward ------------------------------------------------------------------
-    def _prompt_term(self, q: Tensor) -> Optional[Tensor]:
-        """Gated per-skill prompt attention for latent queries q (1, h, N, d)."""
-        if not len(self.prompts):
+    def _prompt_term(self, q: Tensor, names: Sequence[str]) -> Optional[Tensor]:
+        """Gated prompt attention of the skills ``names`` for latent queries q (1, h, N, d)."""
+        if not len(names):
             return None
         attn = self.cross_attn
         by_length: Dict[int, List[str]] = {}
-        for name, prompt in self.prompts.items():
-            by_length.setdefault(int(prompt.shape[0]), []).append(name)
+        for name in names:
+            by_length.setdefault(int(self.prompts[name].shape[0]), []).append(name)
         total = None
         for length, names in by_length.items():
             # Prompts of one length go through together: (S, L, D) -> one softmax per skill.
@@ -181,14 +217,24 @@ class ExtendablePerceiverIO(nn.Module):
             total = term if total is None else total + term
         return total
 
+    def _rows(self, routes: Optional[Sequence[str]], skills, bsz: int, device) -> Tensor:
+        """(B,) bool: the rows routed to one of ``skills``."""
+        if routes is None:
+            return torch.zeros(bsz, dtype=torch.bool, device=device)
+        if len(routes) != bsz:
+            raise ValueError(f"ExtendablePerceiverIO: routes must name one skill per row ({bsz}), got {len(routes)}")
+        return torch.tensor([r in skills for r in routes], dtype=torch.bool, device=device)
+
     def forward(
         self, voxel_tokens: Tensor, lang_tokens: Tensor, lang_pad_mask: Tensor, proprio_token: Tensor,
-        pooled: Optional[Tensor] = None,
+        pooled: Optional[Tensor] = None, routes: Optional[Sequence[str]] = None,
     ) -> tuple[Tensor, Tensor]:
         """-> (output tokens (B, num_patches, token_dim), latents (B, num_latents, latent_dim)).
 
         ``pooled``: the instruction already pooled (:func:`pooled_language`) by a caller that
-        needs it too; computed here when the language bias needs it and none is given."""
+        needs it too; computed here when the language bias needs it and none is given.
+        ``routes``: each row's skill head ("" for none), which decides whether the row reads
+        the owned prompts and extension blocks (:meth:`own`); None reads none of them."""
         bsz = voxel_tokens.shape[0]
         if voxel_tokens.shape[1:] != (self.num_patches, self.token_dim):
             raise ValueError(
@@ -243,14 +289,24 @@ class ExtendablePerceiverIO(nn.Module):
         q = split_heads(attn.to_q(self.cross_norm_latents(self.latents).unsqueeze(0)), attn.heads)
         k, _, v = attn.project_keys_values(context)
         out = attn.attend(q.expand(bsz, -1, -1, -1), k, v, key_padding_mask=pad)
-        prompt_term = self._prompt_term(q)
+        prompt_term = self._prompt_term(q, [n for n in self.prompts if n not in self.owned_prompts])
         if prompt_term is not None:
             out = out + prompt_term.to(out.dtype)
+        # An owned prompt adds its term to its own skill's rows; the others keep theirs as is.
+        for name in sorted(self.owned_prompts):
+            rows = self._rows(routes, (name,), bsz, out.device)
+            if bool(rows.any()):
+                term = self._prompt_term(q, [name]).to(out.dtype)
+                out = torch.where(rows.reshape(-1, 1, 1, 1), out + term, out)
         latents = self.latents + attn.to_out(merge_heads(out))
         latents = latents + self.cross_ff(self.cross_ff_norm(latents))
 
+        extension_rows = None
+        if any(o is not None for o in self.extension_owners):
+            extension_rows = [None if o is None else self._rows(routes, o, bsz, latents.device)
+                              for o in self.extension_owners]
         for block in self.blocks:
-            latents = block(latents)
+            latents = block(latents, extension_rows)
 
         decoded = self.decoder_attn(self.decoder_norm_query(vox), self.decoder_norm_latents(latents))
         return vox + decoded, latents

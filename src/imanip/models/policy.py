@@ -12,6 +12,8 @@ Growth, for skill-incremental learning (iManip):
 * :meth:`VoxelPolicy.add_heads` (beyond the paper) gives new skills a decoder of their own,
   a copy of the shared one, chosen per sample by its instruction; samples of the other
   skills never reach it, so old skills' outputs cannot change through it.
+  :meth:`VoxelPolicy.own_growth` makes a stage's new prompts and W_Q/W_K columns private
+  to its skills in the same way (only their rows read them).
 
 All three leave the outputs bit-identical when they happen. They create new parameters:
 build the optimiser after them. :meth:`VoxelPolicy.parameter_groups` partitions the
@@ -181,14 +183,18 @@ class VoxelPolicy(nn.Module):
         self._growth.append({"op": "extend", "d_new": d_new})
         return new
 
-    def add_heads(self, instructions: Mapping[str, Sequence[str]], parts: Sequence[str] = ("decoder",)) -> List[nn.Parameter]:
+    def add_heads(self, instructions: Mapping[str, Sequence[str]], parts: Sequence[str] = ("decoder",),
+                  others: Optional[Mapping[str, Sequence[str]]] = None) -> List[nn.Parameter]:
         """A decoder per skill of ``{skill: its instructions}``, a copy of the shared decoder
         (so outputs stay identical), read by the samples whose instruction is one of the
         skill's. An instruction no head claims goes to the shared decoder. With ``"encoder"``
         in ``parts`` the skill also gets copies of the voxel UNet and the patch embedding, with
         ``"language"`` a copy of the language encoder (its words' embeddings, new words
         included, then train for it alone), so its own features can adapt while the shared
-        ones, and every other skill's outputs, stay as they were."""
+        ones, and every other skill's outputs, stay as they were.
+
+        ``others``: ``{skill: instructions}`` of skills without heads (the base skills): a head
+        that claims one of their instructions would take their rows over, so it is refused."""
         parts = tuple(dict.fromkeys(str(p) for p in parts))
         if "decoder" not in parts or not set(parts) <= set(HEAD_PARTS):
             raise ValueError(f"add_heads: parts must include 'decoder' and be among {HEAD_PARTS}, got {parts}")
@@ -208,6 +214,11 @@ class VoxelPolicy(nn.Module):
             if taken:
                 raise ValueError(f"add_heads: instruction {taken[0]!r} of {skill!r} already routes to "
                                  f"{self._routes[taken[0]]!r}")
+            for other, used in (others or {}).items():
+                shared = sorted(set(texts) & {str(t) for t in used})
+                if shared and str(other) != skill:
+                    raise ValueError(f"add_heads: instruction {shared[0]!r} of the new skill {skill!r} is also one of "
+                                     f"{other!r}'s: its head would take {other!r}'s samples over")
         new = []
         for skill, texts in table.items():
             self.heads[skill] = copy.deepcopy(self.decoder)
@@ -230,6 +241,19 @@ class VoxelPolicy(nn.Module):
         self._growth.append(event)
         return new
 
+    def own_growth(self, skills: Sequence[str], prompts: Sequence[str] = (), extensions: Sequence[int] = ()) -> None:
+        """Make growth private to skills that have heads: their ``prompts`` and the extension
+        blocks ``extensions`` (indices in the order of :meth:`extend`) are read only by the
+        rows routed to them (:meth:`ExtendablePerceiverIO.own`), so an old skill's outputs
+        stay bit-identical while those parts learn."""
+        skills = [str(s) for s in skills]
+        missing = [s for s in skills if s not in self.heads]
+        if missing:
+            raise ValueError(f"own_growth: skills {missing} have no heads (add_heads first), so no row routes to them")
+        prompts, extensions = [str(p) for p in prompts], [int(j) for j in extensions]
+        self.perceiver.own(skills, prompts, extensions)
+        self._growth.append({"op": "own", "skills": skills, "prompts": prompts, "extensions": extensions})
+
     def replay_growth(self, log: Iterable[dict]) -> None:
         """Repeat recorded growth on a fresh model (before ``load_state_dict``)."""
         for event in log:
@@ -239,6 +263,8 @@ class VoxelPolicy(nn.Module):
                 self.extend(event["d_new"])
             elif event.get("op") == "add_heads":
                 self.add_heads(event["instructions"], event.get("parts", ("decoder",)))
+            elif event.get("op") == "own":
+                self.own_growth(event["skills"], event.get("prompts", ()), event.get("extensions", ()))
             else:
                 raise ValueError(f"replay_growth: unknown event {event!r}")
 
@@ -337,7 +363,8 @@ class VoxelPolicy(nn.Module):
             feats, tokens = self._encode(texts, grid, pooled)
             proprio = self.proprio_encoder(low_dim)
             language = pooled if self.config.language_film else None
-            out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio, pooled=language)
+            routes = self.route(texts) if self._routes else None
+            out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio, pooled=language, routes=routes)
             out = self._decode(texts, out_tokens, feats, low_dim, target_index, language)
         return {k: out[k].float() for k in OUTPUT_KEYS + ("offset",) if k in out}
 
@@ -481,7 +508,9 @@ class VoxelPolicyModule(TensorDictModuleBase):
       action loss's ``trans_idx`` key, which its ``set_keys`` keeps in step) plays that
       role (teacher forcing).
 
-    ``"skill"`` is not read: all learned prompts are used for every sample.
+    ``"skill"`` is not read: a sample's instruction picks its head, and with it the prompts
+    and W_Q/W_K columns its skill owns (:meth:`VoxelPolicy.own_growth`); every other
+    learned prompt is used for every sample.
 
     Writes ``("q", "trans")`` (B, V, V, V), ``("q", "rot")`` (B, 3, 72),
     ``("q", "grip")`` (B, 2), ``("q", "collision")`` (B, 2) logits, with an offset head

@@ -1,7 +1,9 @@
 """Growing the Extendable PerceiverIO: skill-specific action prompts and W_Q/W_K columns.
 
-Both keep what was learned: a new skill's prompts are only read for that skill, and new
-W_Q/W_K columns start at zero, so the grown model's outputs on old skills are unchanged.
+Growth leaves every output as it was: a new prompt's gate and the new W_K columns start at
+zero. Training then moves them, and, as the paper has it, every sample reads every prompt and
+every column, so the old skills' outputs move with them; under skill heads the stage's growth
+is the new skills' own and only their samples read it (``SkillHeads.own_growth``).
 """
 
 from __future__ import annotations

@@ -4,10 +4,11 @@ With the encoder and the PerceiverIO frozen, iManip still trains the shared acti
 and on a shared base that alone erases an old skill within a hundred steps
 (``docs/results/continual/``). Here the shared decoder and earlier skills' heads are frozen
 from the first incremental stage on, and each new skill decodes through a copy of the shared
-decoder, chosen per sample by its instruction (:meth:`VoxelPolicy.add_heads`). What old
-skills' samples read is then only what the other plugins leave trainable (the new prompts
-and W_Q/W_K columns, which replay and distillation keep in check); with neither, an old
-skill's outputs do not change at all.
+decoder, chosen per sample by its instruction (:meth:`VoxelPolicy.add_heads`). The stage's
+growth becomes the new skills' own as well (``own_growth``, on by default): their prompts and
+the stage's W_Q/W_K columns are read by their samples only
+(:meth:`VoxelPolicy.own_growth`), so no old skill's output moves, in any number of stages,
+whatever the other plugins train.
 
 Routing needs each skill's instructions: the ones its demos use, and every variation's
 instruction from the suite (``instruction_for``), so evaluation episodes find their head.
@@ -15,6 +16,7 @@ instruction from the suite (``instruction_for``), so evaluation episodes find th
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -30,7 +32,11 @@ def skill_instructions(skill: str, dataset=None) -> list[str]:
         from ...registry import skills as registered
 
         cls = registered().classes.get(skill)
-    except ValueError:  # no importable suite: the demos' instructions are all there is
+    except ValueError as exc:
+        # The demos' instructions still route; an evaluation episode of a variation the demos
+        # never used would reach the shared parts instead of the skill's head.
+        warnings.warn(f"heads: {skill}: the suite's instructions are unavailable ({exc}); routing by the "
+                      f"demos' {len(texts)} instructions only", RuntimeWarning, stacklevel=2)
         cls = None
     if cls is not None:
         texts.update(cls.instruction_for(v) for v in range(len(cls.variations())))
@@ -57,21 +63,47 @@ class SkillHeads(Plugin):
     #: (zero-initialised FiLM after each UNet block: its features can single out the object the
     #: words name before the PerceiverIO mixes the scene). The PerceiverIO stays shared.
     head_parts: str = "decoder"
+    #: the stage's new prompts and W_Q/W_K columns are read by its new skills' samples only
+    #: (false: by every sample, as the paper has it, which moves the old skills' outputs)
+    own_growth: bool = True
 
     def __post_init__(self):
         if not isinstance(self.skill_heads, bool):
             raise ValueError(f"heads: skill_heads must be true or false, got {self.skill_heads!r}")
+        if not isinstance(self.own_growth, bool):
+            raise ValueError(f"heads: own_growth must be true or false, got {self.own_growth!r}")
         if self.head_parts not in HEAD_PARTS:
             raise ValueError(f"heads: head_parts must be one of {sorted(HEAD_PARTS)}, got {self.head_parts!r}")
+
+    def before_stage(self, ctx: StageContext) -> None:
+        # what the stage grows is what the model has beyond this (grow hooks of any order)
+        policy = ctx.module.policy
+        self._before = (set(policy.perceiver.prompts), policy.perceiver.extension_blocks)
 
     def grow(self, ctx: StageContext) -> None:
         if ctx.stage.index == 0:
             return
         table = {s: skill_instructions(s, ctx.datasets.get(s)) for s in ctx.stage.new}
-        ctx.module.policy.add_heads(table, HEAD_PARTS[self.head_parts])
+        policy = ctx.module.policy
+        others = {s: skill_instructions(s, ctx.datasets.get(s)) for s in ctx.stage.learned
+                  if s not in table and s not in policy.heads}
+        policy.add_heads(table, HEAD_PARTS[self.head_parts], others=others)
         ctx.log(f"heads: copies of the {self.head_parts} for {list(table)} "
                 f"({sum(len(v) for v in table.values())} instructions)")
 
     def freeze_parameters(self, ctx: StageContext) -> None:
-        if ctx.stage.index > 0:
-            ctx.module.policy.freeze(["decoder", "heads_old"])
+        if ctx.stage.index == 0:
+            return
+        policy = ctx.module.policy
+        if self.own_growth:
+            # after every plugin's grow: whatever this stage added becomes its new skills' own
+            prompts_before, blocks_before = self._before
+            prompts = [s for s in policy.perceiver.prompts if s not in prompts_before]
+            strangers = [s for s in prompts if s not in ctx.stage.new]
+            if strangers:
+                raise ValueError(f"heads: this stage grew prompts for {strangers}, which are not its new skills "
+                                 f"{list(ctx.stage.new)} and have no heads to route them")
+            blocks = list(range(blocks_before, policy.perceiver.extension_blocks))
+            if prompts or blocks:
+                policy.own_growth(list(ctx.stage.new), prompts, blocks)
+        policy.freeze(["decoder", "heads_old"])
