@@ -1,5 +1,9 @@
 """One core per simulation worker: torch's intra-op threads and the BLAS pools of numpy and scipy.
 
+Every closed-loop episode runs at one torch thread and one BLAS thread, in a worker process
+(:func:`one_core`) and in the evaluating process alike (:func:`single_threaded`), so that
+where an episode runs never changes its arithmetic.
+
 An evaluation or recording worker is one of the machine's cores. Torch is told so with
 ``torch.set_num_threads``, but numpy's OpenBLAS keeps its own pool, one thread per core
 (and scipy, which the motion planner's time parametrisation loads, a second one), which
@@ -43,3 +47,18 @@ def blas_threads(limit: int = 1):
     _load_blas_libraries()
     with threadpool_limits(limits=limit, user_api="blas"):
         yield
+
+
+@contextmanager
+def single_threaded():
+    """One torch thread and one BLAS thread inside the block, as in a worker process; the
+    counts as they were after it. An in-process evaluation runs its episodes like this, so
+    that its forward passes round as a worker's do (a CPU forward pass's last bits depend on
+    the thread count)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with blas_threads(1):
+            yield
+    finally:
+        torch.set_num_threads(threads)

@@ -93,6 +93,42 @@ def test_a_stored_result_is_read_back_only_for_the_same_question(tmp_path, monke
     assert (cache.hits, cache.misses) == (1, 7)
 
 
+def test_the_key_goes_stale_when_the_evaluation_code_or_its_settings_change(tmp_path, monkeypatch):
+    cache = EvalCache(tmp_path)
+    runtime = cache_module.runtime_fields(tiny_policy())
+    assert runtime["device"] == "cpu" and runtime["threads"] == {"torch": 1, "blas": 1}
+    cache.put("outputs:abc", SKILL, 2, result(), runtime=runtime)
+    assert cache.get("outputs:abc", SKILL, 2, runtime=runtime) == result()
+    # an executor setting named explicitly, or its default changed in the code, both miss
+    assert cache.get("outputs:abc", SKILL, 2, runtime=runtime, executor=dict(rrt_planning_time=2.0)) is None
+    defaults = cache_module.executor_settings()
+    assert defaults["rrt_planning_time"] == 1.0 and defaults["planner"] == "auto"
+    assert cache.get("outputs:abc", SKILL, 2, runtime=runtime, executor=dict(rrt_planning_time=1.0)) == result(), \
+        "a setting at its default is the same question"
+    with pytest.raises(ValueError, match=r"unknown executor settings \['rrt_time'\]"):
+        cache.get("outputs:abc", SKILL, 2, executor=dict(rrt_time=2.0))
+    assert cache.get("outputs:abc", SKILL, 2, runtime=dict(runtime, device="cuda:0")) is None
+    assert cache.get("outputs:abc", SKILL, 2, runtime=dict(runtime, autocast="torch.bfloat16")) is None
+    # the code: the executor's source, edited, is another question
+    files = cache_module._code_files(SKILL)
+    names = {p.name for p in files}
+    assert {"executor.py", "maniskill_env.py", "rollout.py", "open_drawer.py"} <= names, names
+    copy = tmp_path / "code" / "executor.py"
+    copy.parent.mkdir()
+    executor = next(p for p in files if p.name == "executor.py")
+    copy.write_text(executor.read_text())
+    monkeypatch.setattr(cache_module, "_code_files", lambda skill: [copy])
+    cache_module.evaluation_code_digest.cache_clear()
+    try:
+        cache.put("outputs:abc", SKILL, 2, result(), runtime=runtime)
+        assert cache.get("outputs:abc", SKILL, 2, runtime=runtime) == result()
+        copy.write_text(executor.read_text().replace("CLOCK_SHARE = 0.5", "CLOCK_SHARE = 0.25"))
+        cache_module.evaluation_code_digest.cache_clear()
+        assert cache.get("outputs:abc", SKILL, 2, runtime=runtime) is None
+    finally:
+        cache_module.evaluation_code_digest.cache_clear()
+
+
 def test_a_damaged_file_is_a_miss_with_a_warning_naming_it(tmp_path):
     cache = EvalCache(tmp_path)
     path = cache.put("outputs:abc", SKILL, 2, result())

@@ -57,7 +57,8 @@ from .settings import run_settings, settings_diff
 # An evaluator (imanip.evaluation.evaluator.Evaluator) answers {skill: rate}, or
 # {skill: {"success": rate, ...}} with per-episode lists that the stage's record keeps:
 OUTCOME_FIELDS = (("seed", "per_episode_seed"), ("variation", "per_episode_variation"), ("success", "per_episode"),
-                  ("keyframes", "per_episode_keyframes"), ("reason", "per_episode_reason"))
+                  ("keyframes", "per_episode_keyframes"), ("reason", "per_episode_reason"),
+                  ("clock_decided", "per_episode_clock_decided"))
 
 
 def split_evaluation(result: Mapping) -> tuple[dict, dict]:

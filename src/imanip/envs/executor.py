@@ -8,10 +8,18 @@ explicit outcome (``status``), never a silent stall: an unreachable pose returns
 with ``reached=False`` and the robot untouched.
 
 The executor needs the arm in ``pd_joint_pos`` control, and renders nothing.
+
+What no seed fixes: RRT-Connect's budget is wall-clock (mplib 0.1 exposes no other
+termination), so a search that fails by its time limit, or succeeds only after a good part of
+it, may end otherwise on a machine under other load. Everything else the planner does is a
+function of the episode's seed (:mod:`imanip.envs.planning_seed`). The executor counts such
+clock-decided searches per episode (:attr:`KeyframeExecutor.clock_decided`), and evaluation
+reports them beside every outcome, so an episode that could differ on a rerun is named.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
@@ -22,6 +30,10 @@ from .geometry import to_numpy as _np
 
 GRIPPER_OPEN = 1.0
 GRIPPER_CLOSED = -1.0
+
+#: a search that took at least this share of ``rrt_planning_time`` counts as decided by the
+#: clock: at twice the load (another process on the core) it could have timed out
+CLOCK_SHARE = 0.5
 
 
 @dataclass
@@ -89,6 +101,9 @@ class KeyframeExecutor:
         self._collision_points: Optional[np.ndarray] = None
         self._planner = None
         self._planner_for = None
+        #: RRT-Connect searches of this episode whose outcome the wall clock may have decided
+        #: (a time-out, or a success after CLOCK_SHARE of the limit)
+        self.clock_decided = 0
 
     # -- planner ------------------------------------------------------------------
     @property
@@ -135,6 +150,7 @@ class KeyframeExecutor:
         """Forget per-episode state (call after every env reset)."""
         self.gripper_command = GRIPPER_OPEN if gripper_open else GRIPPER_CLOSED
         self._collision_points = None
+        self.clock_decided = 0
         _ = self.planner  # rebuild now if the scene was reconfigured
 
     def set_collision_points(self, points: Optional[np.ndarray]) -> None:
@@ -188,6 +204,7 @@ class KeyframeExecutor:
                         goal, qpos, time_step=self.env.control_timestep, use_point_cloud=avoid
                     )
                 else:
+                    t0 = time.perf_counter()
                     result = self.planner.plan_qpos_to_pose(
                         goal,
                         qpos,
@@ -196,7 +213,12 @@ class KeyframeExecutor:
                         planning_time=self.rrt_planning_time,
                         wrt_world=True,
                     )
-            except Exception as exc:  # noqa: BLE001 - mplib raises bare RuntimeErrors
+                    seconds = time.perf_counter() - t0
+                    if "Timeout" in str(result.get("status", "")) or seconds >= CLOCK_SHARE * self.rrt_planning_time:
+                        self.clock_decided += 1
+            except RuntimeError as exc:
+                # mplib reports a planning failure (TOPP, a degenerate path) as a bare
+                # RuntimeError; anything else is a bug and must not read as "unreachable"
                 reasons.append(f"{kind}: {exc}")
                 continue
             n = len(result.get("position", []))

@@ -79,6 +79,8 @@ class ManiSkillEnv(EnvBase):
             (as RLBench does on an invalid action).
         sim_backend: ``"auto"`` picks the GPU physics backend where CUDA exists.
         task_kwargs: passed to ``gymnasium.make``.
+        fresh_scene: rebuild the scene at every reset, so that an episode is a function of
+            its seed alone, whatever the environment ran before (evaluation does).
     """
 
     batch_locked = True
@@ -103,6 +105,7 @@ class ManiSkillEnv(EnvBase):
         check_simulator: bool = True,
         device: str = "cpu",
         seed: Optional[int] = None,
+        fresh_scene: bool = False,
     ):
         if obs_mode not in ("rgbd", "state"):
             raise ValueError(f"ManiSkillEnv: obs_mode must be 'rgbd' or 'state', got {obs_mode!r}")
@@ -159,6 +162,9 @@ class ManiSkillEnv(EnvBase):
         self._t = 0
         self._gripper = GRIPPER_OPEN
         self._seed_rng = np.random.default_rng(seed)
+        #: rebuild the scene at every reset (ManiSkill's reconfiguration): nothing the physics
+        #: or the renderer keeps crosses from one episode into the next, at ~0.3 s a reset
+        self.fresh_scene = bool(fresh_scene)
         self._state_dim = None
         self._make_specs()
 
@@ -280,6 +286,8 @@ class ManiSkillEnv(EnvBase):
                 options["variation"] = int(tensordict.get("variation").reshape(-1)[0])
         if seed is None:
             seed = int(self._seed_rng.integers(0, 2**31 - 1))
+        if self.fresh_scene:
+            options["reconfigure"] = True
         state, info = self._gym.reset(seed=seed, options=options)
         # The planner's streams are process-wide: without this, a plan depends on the
         # episodes this process ran before (and so on the number of workers).

@@ -11,7 +11,11 @@ re-recorded demos differed. Re-seeding both at every reset makes each episode's 
 function of its own seed.
 
 What stays outside: RRT-Connect's time limit (``rrt_planning_time``) is wall-clock, so a
-plan that only just succeeds in time on an idle machine can time out on a loaded one.
+plan that only just succeeds in time on an idle machine can time out on a loaded one (the
+executor counts such searches, :attr:`~imanip.envs.executor.KeyframeExecutor.clock_decided`).
+
+A stream that cannot be found (another libc, an mplib built without its own OMPL) is named
+once with a warning: planning then still works, but repeats itself only per process.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import ctypes
 import ctypes.util
 import glob
 import os
+import warnings
 from functools import lru_cache
 from typing import Callable, Optional
 
@@ -68,13 +73,25 @@ def seedable_streams() -> dict:
     return dict(libc=_libc_srand() is not None, ompl=_ompl_set_seed() is not None)
 
 
+@lru_cache(maxsize=None)
+def _warn_unseedable(stream: str) -> None:
+    what = {"libc": "the C library's srand (the IK restarts' stream)",
+            "ompl": "OMPL's RNG::setSeed (RRT-Connect's samplers)"}[stream]
+    warnings.warn(f"planning seed: {what} was not found, so episodes' plans depend on what this process planned "
+                  f"before (outcomes may differ with the number of workers)", RuntimeWarning, stacklevel=3)
+
+
 def seed_planning(seed: int) -> None:
     """Seed the inverse kinematics' and the planner's streams from ``seed``."""
     seed = int(seed) & _MASK32
     srand = _libc_srand()
     if srand is not None:
         srand(seed)
+    else:
+        _warn_unseedable("libc")
     ompl = _ompl_set_seed()
-    if ompl is not None:
+    if ompl is None:
+        _warn_unseedable("ompl")
+    else:
         # OMPL refuses a seed of 0 (it warns and uses 1); keep distinct seeds distinct.
         ompl(seed + 1)

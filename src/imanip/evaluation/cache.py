@@ -10,16 +10,23 @@ The policy enters the key through :func:`outputs_fingerprint`, what it answers r
 what it weighs: iManip's growth (zero-gated prompts, extra W_Q/W_K columns, copied heads)
 changes the weights and leaves every answer bit-identical, and an unchanged policy should
 not be evaluated again. The rest of the key is the episodes asked for (count, seeds,
-keyframe horizon, fallback decoding, executor settings), the simulator's versions and
-:data:`EVAL_VERSION`.
+keyframe horizon, fallback decoding, the executor's settings with its defaults resolved), a
+digest of the code that runs an episode (:func:`evaluation_code_digest`: the environment
+adapter, the executor, the rollout loop, the suite's skill modules), where the policy runs
+(device, autocast dtype, threads), the simulator's versions and :data:`EVAL_VERSION`. A
+change to any of them is a miss, so a stored result is never read for other code: the key
+goes stale by itself, and :data:`EVAL_VERSION` is left for what no file shows (a changed
+dependency the version numbers do not name).
 """
 
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import re
 import warnings
+from functools import lru_cache
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -33,7 +40,15 @@ from .rollout import EVAL_SEED_BASE
 #: its stop rules (imanip.evaluation.rollout), fallback decoding, the keyframe executor, a
 #: skill's scene, variations or success check. Results of the older code then stop
 #: matching instead of being read as if the new code had produced them.
-EVAL_VERSION = 1
+EVAL_VERSION = 2
+
+#: the files of this package (relative to ``imanip/``) that run an episode besides the policy;
+#: the suite's own skill modules are added per skill
+EVALUATION_CODE = ("envs", "evaluation/rollout.py", "evaluation/candidates.py", "models/actions.py",
+                   "worker_threads.py")
+
+#: how every episode's forward passes run (imanip.worker_threads): one torch, one BLAS thread
+EPISODE_THREADS = dict(torch=1, blas=1)
 
 #: the packages whose versions enter the key: physics, rendering and the motion planner
 #: decide an episode as much as the policy does
@@ -111,6 +126,64 @@ def outputs_fingerprint(module, skill: str) -> str:
     return f"outputs:{h.hexdigest()}"
 
 
+def _code_files(skill: str) -> list[Path]:
+    root = Path(__file__).resolve().parents[1]
+    files = []
+    for rel in EVALUATION_CODE:
+        path = root / rel
+        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    from ..registry import skills as suite
+
+    # the skill's package: its module and the helpers beside it (shared scenes, colours)
+    source = inspect.getsourcefile(suite().skill_class(skill))
+    if source is not None:
+        files += sorted(Path(source).resolve().parent.rglob("*.py"))
+    return files
+
+
+@lru_cache(maxsize=None)
+def evaluation_code_digest(skill: str) -> str:
+    """A digest of the source of everything that runs an episode of ``skill`` besides the
+    policy (:data:`EVALUATION_CODE` and the skill's own package), read once per process."""
+    h = hashlib.sha256()
+    for path in _code_files(skill):
+        h.update(f"<{path.name}>".encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def executor_settings(executor: Optional[dict] = None) -> dict:
+    """The keyframe executor's settings as an episode runs them: its defaults, then ``executor``."""
+    from ..envs.executor import KeyframeExecutor
+
+    params = inspect.signature(KeyframeExecutor.__init__).parameters
+    settings = {n: p.default for n, p in params.items() if p.default is not inspect.Parameter.empty}
+    unknown = sorted(set(executor or {}) - set(settings))
+    if unknown:
+        raise ValueError(f"evaluation: unknown executor settings {unknown}; known: {sorted(settings)}")
+    settings.update(executor or {})
+    return settings
+
+
+def runtime_fields(module) -> dict:
+    """Where a policy's forward passes run in an evaluation: device, autocast dtype, threads."""
+    from ..models.autocast import autocast_dtype
+    from ..models.policy import VoxelPolicy, VoxelPolicyModule
+
+    import torch as _torch
+
+    policy = module.policy if isinstance(module, VoxelPolicyModule) else module
+    try:
+        device = next(policy.parameters()).device
+    except (StopIteration, AttributeError):
+        device = _torch.device("cpu")
+    dtype = None
+    if isinstance(policy, VoxelPolicy):
+        found = autocast_dtype(policy.config.autocast, device)
+        dtype = None if found is None else str(found)
+    return dict(device=str(device), autocast=dtype, threads=dict(EPISODE_THREADS), torch=_torch.__version__)
+
+
 def simulator_versions() -> dict:
     from ..doctor import package_version
 
@@ -118,12 +191,15 @@ def simulator_versions() -> dict:
 
 
 def key_fields(fingerprint: str, skill: str, episodes: int, seed_base: int = EVAL_SEED_BASE,
-               max_keyframes: int = 25, candidates: int = 1, executor: Optional[dict] = None) -> dict:
+               max_keyframes: int = 25, candidates: int = 1, executor: Optional[dict] = None,
+               runtime: Optional[dict] = None) -> dict:
     """Everything an evaluation's result depends on, as plain JSON data (what a cache file
-    stores beside its result, and compares on reading)."""
+    stores beside its result, and compares on reading). ``runtime``: :func:`runtime_fields`
+    of the policy evaluated."""
     fields = dict(fingerprint=str(fingerprint), skill=str(skill), episodes=int(episodes), seed_base=int(seed_base),
                   max_keyframes=int(max_keyframes), candidates=int(candidates),
-                  executor=dict(executor) if executor else None, simulator=simulator_versions(),
+                  executor=executor_settings(executor), code=evaluation_code_digest(str(skill)),
+                  runtime=dict(runtime) if runtime else None, simulator=simulator_versions(),
                   eval_version=EVAL_VERSION)
     # As JSON reads them back (tuples become lists), so a stored key compares equal.
     return json.loads(json.dumps(fields, sort_keys=True))

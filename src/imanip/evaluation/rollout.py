@@ -31,7 +31,7 @@ from ..envs.maniskill_env import ManiSkillEnv
 from ..models.actions import as_env_action, decode_action
 from ..models.factory import build_policy, policy_state
 from ..registry import skills as suite
-from ..worker_threads import blas_threads, one_core
+from ..worker_threads import one_core, single_threaded
 from .candidates import candidate_actions, observation_batch
 from .video import RolloutRecorder
 
@@ -151,14 +151,16 @@ def run_episode(module, env: ManiSkillEnv, seed: int, variation: int,
 
 
 def _episode_env(skill: str, max_keyframes: int, executor_kwargs=None) -> ManiSkillEnv:
+    # A fresh scene per episode: a worker's environment serves whichever episodes the pool
+    # hands it, and nothing of the one before may decide the next.
     return ManiSkillEnv(suite().env_id(skill), obs_mode="rgbd", action_mode="keyframe", max_keyframes=max_keyframes,
-                        executor_kwargs=executor_kwargs)
+                        executor_kwargs=executor_kwargs, fresh_scene=True)
 
 
 def _episode_row(module, env: ManiSkillEnv, skill: str, i: int, seed_base: int, video_dir=None,
                  max_keyframes: int = 25, video_every: int = 2, candidates: int = 1):
     """Episode ``i`` of ``skill`` on ``env``: (index, success, keyframes, failure reason,
-    seconds, video path or "", fallback keyframes). With ``video_dir`` it is filmed at the
+    seconds, video path or "", fallback keyframes, clock-decided searches). With ``video_dir`` it is filmed at the
     control rate; ``candidates`` as :func:`run_episode`'s."""
 
     recorder = None
@@ -182,7 +184,9 @@ def _episode_row(module, env: ManiSkillEnv, skill: str, i: int, seed_base: int, 
     if recorder is not None:
         name = f"{skill}_ep{i:03d}_{'ok' if ok else 'fail'}.mp4"
         video = str(recorder.finish(ok, reason, Path(video_dir) / name))
-    return i, ok, n, reason, seconds, video, counts.get("fallbacks", 0)
+    executor = getattr(env, "executor", None)  # none in control mode
+    clock = int(executor.clock_decided) if executor is not None else 0
+    return i, ok, n, reason, seconds, video, counts.get("fallbacks", 0), clock
 
 
 def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: int, video_dir=None, progress=None,
@@ -192,9 +196,10 @@ def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: in
 
     env = _episode_env(skill, max_keyframes, executor_kwargs)
     out = []
-    # One BLAS thread, as in a worker process (one_core): the pool's other threads only spin.
+    # One torch and one BLAS thread, as in a worker process (one_core): the same arithmetic
+    # wherever an episode runs.
     try:
-        with blas_threads(1):
+        with single_threaded():
             for i in indices:
                 filmed = bool(video_dir) and (videos is None or i < videos)
                 out.append(_episode_row(module, env, skill, i, seed_base, video_dir if filmed else None,
@@ -326,7 +331,7 @@ def evaluate_skills(
         rows.sort()
         count = suite().skill_class(skill).num_variations()
         failures: dict = {}
-        for _, ok, _, reason, _, _, _ in rows:
+        for _, ok, _, reason, _, _, _, _ in rows:
             if not ok:
                 failures[reason] = failures.get(reason, 0) + 1
         successes = sum(r[1] for r in rows)
@@ -340,6 +345,9 @@ def evaluate_skills(
             per_episode_reason=[r[3] for r in rows],
             videos=[r[5] for r in rows if r[5]],
             fallbacks=sum(r[6] for r in rows),
+            # RRT-Connect searches per episode whose outcome the wall clock may have decided
+            # (imanip.envs.executor.CLOCK_SHARE): the one thing a rerun may not repeat
+            per_episode_clock_decided=[int(r[7]) for r in rows],
             # episode i asks for variation i % count (see _episode_row): a policy that reads
             # its instruction succeeds about as often in each
             per_episode_variation=[r[0] % count for r in rows],

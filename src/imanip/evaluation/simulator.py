@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from .. import console
-from .cache import EvalCache, outputs_fingerprint
+from .cache import EvalCache, outputs_fingerprint, runtime_fields
 from .rollout import evaluate_skills
 from .video import read_video
 
@@ -33,22 +33,23 @@ def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: 
     disk = EvalCache(cache_dir, log=say) if cache_dir is not None else None
     settings = dict(max_keyframes=max_keyframes, candidates=candidates)
 
-    def lookup(fingerprint, skill):
+    def lookup(fingerprint, skill, runtime):
         if (fingerprint, skill) in memory:
             return memory[(fingerprint, skill)]
         if disk is None:
             return None
-        found = disk.get(fingerprint, skill, episodes, **settings)
+        found = disk.get(fingerprint, skill, episodes, runtime=runtime, **settings)
         if found is not None:
-            say(f"evaluation cache: {skill} from {disk.path(fingerprint, skill, episodes, **settings)}")
+            say(f"evaluation cache: {skill} from {disk.path(fingerprint, skill, episodes, runtime=runtime, **settings)}")
             memory[(fingerprint, skill)] = found
         return found
 
     def evaluate(module, skills, stage=None, out=None, logger=None):
         fingerprints = {s: outputs_fingerprint(module, s) for s in skills}
+        runtime = runtime_fields(module)
         filming = bool(videos) and out is not None and stage is not None
         # A cached result has no video: film again rather than skip the stage's videos.
-        known = {} if filming else {s: lookup(fingerprints[s], s) for s in skills}
+        known = {} if filming else {s: lookup(fingerprints[s], s, runtime) for s in skills}
         known = {s: r for s, r in known.items() if r is not None}
         todo = [s for s in skills if s not in known]
         if not todo:
@@ -77,7 +78,7 @@ def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: 
             kept = {k: v for k, v in res[s].items() if k != "videos"}
             memory[(fingerprints[s], s)] = kept
             if disk is not None:
-                disk.put(fingerprints[s], s, episodes, kept, **settings)
+                disk.put(fingerprints[s], s, episodes, kept, runtime=runtime, **settings)
         # Rates with their episodes: the learner keeps the per-episode outcomes.
         return {s: known[s] if s in known else res[s] for s in skills}
 
