@@ -143,3 +143,25 @@ def test_owning_checks_what_it_owns():
     policy.own_growth(["s1"], ["s1"], [0])
     with pytest.raises(ValueError, match="owned already"):
         policy.own_growth(["s1"], [], [0])
+
+
+@pytest.mark.parametrize("name", ["heads", "heads_contrast"])
+def test_owning_its_growth_leaves_the_new_skills_learning_bit_identical(tmp_path, name):
+    """Without replay every training row is the new skill's, and a row that owns the stage's
+    prompt and columns computes what every row computed when they were shared: the stage
+    trains to the same weights, so the new skill loses nothing to the old skills' exactness."""
+    datasets = {s: synthetic_dataset(n=8, seed=i, skill=s) for i, s in enumerate(SKILLS[:2])}
+    cfg = LearnerConfig(train=TrainConfig(steps=4, batch_size=4, lr=1e-2, warmup_steps=1, progress=False), stats_batch=4)
+    runs = {}
+    for own in (True, False):
+        learner = ContinualLearner(Scenario.parse("B1-1N1", list(SKILLS[:2])), preset(name).configure(own_growth=own),
+                                   datasets, offline_evaluator(datasets), tmp_path / str(own), cfg, log=lambda *_: None)
+        learner.run()
+        runs[own] = learner.module
+    a, b = runs[True].policy.state_dict(), runs[False].policy.state_dict()
+    assert set(a) == set(b)
+    assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])][:5]
+    new_a, new_b = _outputs(runs[True], datasets, ("s1",)), _outputs(runs[False], datasets, ("s1",))
+    assert all(torch.equal(new_a[k], new_b[k]) for k in KEYS)
+    old_a, old_b = _outputs(runs[True], datasets, ("s0",)), _outputs(runs[False], datasets, ("s0",))
+    assert not torch.equal(old_a[("q", "trans")], old_b[("q", "trans")]), "shared growth moves s0; owned does not"

@@ -26,6 +26,7 @@ class AGEM(Plugin):
     def start(self, config):
         self.old = []  # datasets of the earlier stages' skills
         self.calls = []
+        self.dots_before = []
         self.dots_after = []
         self.projected = 0
 
@@ -53,6 +54,7 @@ class AGEM(Plugin):
         grads = [torch.zeros_like(p) if p.grad is None else p.grad for p in params]
         dot = sum((g * r).sum() for g, r in zip(grads, self.reference))
         ref_sq = sum((r * r).sum() for r in self.reference)
+        self.dots_before.append(float(dot))
         if dot < 0 and ref_sq > 0:
             self.projected += 1
             for p, g, r in zip(params, grads, self.reference):
@@ -72,23 +74,51 @@ def datasets():
     return {f"s{i}": synthetic_dataset(n=8, seed=i, skill=f"s{i}") for i in range(2)}
 
 
-def _run(datasets, out, plugins, steps=3):
+BASE_STEPS = 15
+
+
+@pytest.fixture(scope="module")
+def conflicting():
+    """s1 asks the opposite of s0 on the same observations (mirrored targets, the other grip),
+    so its gradient points against s0's and a projection has something to do."""
+    old, new = synthetic_dataset(n=8, seed=0, skill="s0"), synthetic_dataset(n=8, seed=0, skill="s1")
+    new.meta["instructions"] = old.meta["instructions"]  # the very same inputs, one scene in every row
+    one = torch.zeros(8, dtype=torch.long)
+    old.data, new.data = old.data[one].clone(), new.data[one].clone()
+    action = new.data["action"]
+    action["position"][:, :2] *= -1
+    action["rot_idx"] = (action["rot_idx"] + 36) % 72
+    action["grip"] = 1 - action["grip"]
+    action["collision"] = 1 - action["collision"]
+    return {"s0": old, "s1": new}
+
+
+def _run(datasets, out, plugins, steps=3, base_steps=None, lr=None):
+    extra = {} if lr is None else dict(lr=lr)
     config = LearnerConfig(train=TrainConfig(steps=steps, batch_size=2, warmup_steps=1, checkpoint_every=1,
-                                             progress=False), stats_batch=4)
+                                             progress=False, **extra), stats_batch=4, base_steps=base_steps)
     learner = ContinualLearner(Scenario.parse("B1-1N1", ["s0", "s1"]), Method("agem", plugins), datasets,
                                offline_evaluator(datasets), out, config, log=lambda *_: None)
     return learner, learner.run()
 
 
-def test_a_gradient_projection_plugin_runs_inside_every_step(datasets, tmp_path):
+def test_a_gradient_projection_plugin_runs_inside_every_step(conflicting, tmp_path):
     agem = AGEM()
-    learner, doc = _run(datasets, tmp_path, (agem,))
+    # the base fits s0's one scene first, so s0's gradient is its targets' and not the untrained
+    # network's common drift (which points the same way for any targets)
+    learner, doc = _run(conflicting, tmp_path, (agem,), base_steps=BASE_STEPS, lr=3e-3)
     plugin = learner.plugins[0]
     # three hooks per step, in the trainer's order, steps counted from 1, in both stages
-    per_stage = [(h, s) for s in (1, 2, 3) for h in ("before_backward", "after_backward", "after_update")]
-    assert plugin.calls == per_stage + per_stage
+    hooks = ("before_backward", "after_backward", "after_update")
+    base = [(h, s) for s in range(1, BASE_STEPS + 1) for h in hooks]
+    assert plugin.calls == base + [(h, s) for s in (1, 2, 3) for h in hooks]
     # the second stage projected: no applied gradient points against the old skill's
     assert len(plugin.dots_after) == 3 and all(d >= -1e-6 * (1 + abs(d)) for d in plugin.dots_after)
+    # and the projection really acted: a step whose gradient pointed against the old skill's
+    # was turned onto the half-space's boundary (its dot product from negative to ~0)
+    turned = [(b, a) for b, a in zip(plugin.dots_before, plugin.dots_after) if b < 0]
+    assert plugin.projected == len(turned) >= 1, plugin.dots_before
+    assert all(abs(a) <= 1e-4 * abs(b) for b, a in turned), turned
     assert set(doc["stages"][1]["success"]) == {"s0", "s1"}
 
 

@@ -8,10 +8,10 @@ pytestmark = pytest.mark.sim
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("planner", ["screw", "auto"])
+@pytest.mark.parametrize("planner", ["screw", "rrt"])
 def test_episodes_are_reproducible_and_workers_do_not_change_results(simulator, planner):
-    # "auto" plans with RRT-Connect where screw motions fail; it and the IK's random restarts
-    # are seeded from each episode's seed, so what a worker ran before changes nothing.
+    # "rrt" plans every keyframe with RRT-Connect; it and the IK's random restarts are
+    # seeded from each episode's seed, so what a worker ran before changes nothing.
     module = make_policy("cpu", seed=0 if planner == "screw" else 1)
     # Workers compute with one thread each; bf16 sums depend on how a reduction is split over
     # threads, and an untrained policy's near-tied logits would turn that into another keyframe.
@@ -28,6 +28,12 @@ def test_episodes_are_reproducible_and_workers_do_not_change_results(simulator, 
         for key in ("per_episode", "per_episode_keyframes", "per_episode_reason", "successes", "per_episode_seed"):
             assert one[skill][key] == two[skill][key], (skill, key)
         assert len(two[skill]["per_episode"]) == 3 and 0 <= one[skill]["success"] <= 1
+        assert one[skill]["per_episode_rrt_searches"] == two[skill]["per_episode_rrt_searches"]
+    searches = sum(sum(one[s]["per_episode_rrt_searches"]) for s in ("open_drawer", "turn_tap"))
+    if planner == "rrt":
+        assert searches > 0, "RRT-Connect planned no keyframe: the case tests nothing of it"
+    else:
+        assert searches == 0
 
 
 def test_unknown_skill_is_named():

@@ -139,7 +139,27 @@ def test_a_film_head_conditions_its_encoder_copy_on_the_instruction_alone():
     row = td[2:3].clone()
     other = row.clone()
     other["instruction"] = ["push the blue button"]
-    assert not torch.equal(_outputs(module, row)[("q", "trans")], _outputs(module, other)[("q", "trans")])
+    # The encoder copy's own features, which read the instruction through FiLM alone (the
+    # outputs differ for two instructions anyway, through the shared word embeddings):
+    # different under trained FiLM layers, identical once they are zeroed again.
+    import copy
+
+    def copy_features(m, td):
+        seen = []
+        hook = m.policy.encoder_heads["push"]["voxel_encoder"].register_forward_hook(lambda *a: seen.append(a[2]))
+        try:
+            _outputs(m, td)
+        finally:
+            hook.remove()
+        return seen[0]
+
+    assert not torch.equal(copy_features(module, row), copy_features(module, other))
+    zeroed = copy.deepcopy(module)
+    with torch.no_grad():
+        for film in zeroed.policy.encoder_heads["push"]["voxel_encoder"].film:
+            for p in film.parameters():
+                p.zero_()
+    assert torch.equal(copy_features(zeroed, row), copy_features(zeroed, other))
     rebuilt = VoxelPolicy(tiny_config())
     rebuilt.replay_growth(policy.growth_log)
     rebuilt.load_state_dict(policy.state_dict())

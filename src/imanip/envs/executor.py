@@ -101,8 +101,9 @@ class KeyframeExecutor:
         self._collision_points: Optional[np.ndarray] = None
         self._planner = None
         self._planner_for = None
-        #: RRT-Connect searches of this episode whose outcome the wall clock may have decided
-        #: (a time-out, or a success after CLOCK_SHARE of the limit)
+        #: RRT-Connect searches of this episode, and those whose outcome the wall clock may
+        #: have decided (a time-out, or a success after CLOCK_SHARE of the limit)
+        self.rrt_searches = 0
         self.clock_decided = 0
 
     # -- planner ------------------------------------------------------------------
@@ -150,7 +151,7 @@ class KeyframeExecutor:
         """Forget per-episode state (call after every env reset)."""
         self.gripper_command = GRIPPER_OPEN if gripper_open else GRIPPER_CLOSED
         self._collision_points = None
-        self.clock_decided = 0
+        self.rrt_searches = self.clock_decided = 0
         _ = self.planner  # rebuild now if the scene was reconfigured
 
     def set_collision_points(self, points: Optional[np.ndarray]) -> None:
@@ -214,6 +215,7 @@ class KeyframeExecutor:
                         wrt_world=True,
                     )
                     seconds = time.perf_counter() - t0
+                    self.rrt_searches += 1
                     if "Timeout" in str(result.get("status", "")) or seconds >= CLOCK_SHARE * self.rrt_planning_time:
                         self.clock_decided += 1
             except RuntimeError as exc:

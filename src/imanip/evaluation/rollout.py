@@ -160,7 +160,8 @@ def _episode_env(skill: str, max_keyframes: int, executor_kwargs=None) -> ManiSk
 def _episode_row(module, env: ManiSkillEnv, skill: str, i: int, seed_base: int, video_dir=None,
                  max_keyframes: int = 25, video_every: int = 2, candidates: int = 1):
     """Episode ``i`` of ``skill`` on ``env``: (index, success, keyframes, failure reason,
-    seconds, video path or "", fallback keyframes, clock-decided searches). With ``video_dir`` it is filmed at the
+    seconds, video path or "", fallback keyframes, ``{"rrt": RRT-Connect searches, "clock":
+    those the clock may have decided}``). With ``video_dir`` it is filmed at the
     control rate; ``candidates`` as :func:`run_episode`'s."""
 
     recorder = None
@@ -185,8 +186,8 @@ def _episode_row(module, env: ManiSkillEnv, skill: str, i: int, seed_base: int, 
         name = f"{skill}_ep{i:03d}_{'ok' if ok else 'fail'}.mp4"
         video = str(recorder.finish(ok, reason, Path(video_dir) / name))
     executor = getattr(env, "executor", None)  # none in control mode
-    clock = int(executor.clock_decided) if executor is not None else 0
-    return i, ok, n, reason, seconds, video, counts.get("fallbacks", 0), clock
+    planning = dict(rrt=int(executor.rrt_searches), clock=int(executor.clock_decided)) if executor is not None else {}
+    return i, ok, n, reason, seconds, video, counts.get("fallbacks", 0), planning
 
 
 def _run_episodes(module, skill: str, indices, max_keyframes: int, seed_base: int, video_dir=None, progress=None,
@@ -347,7 +348,8 @@ def evaluate_skills(
             fallbacks=sum(r[6] for r in rows),
             # RRT-Connect searches per episode whose outcome the wall clock may have decided
             # (imanip.envs.executor.CLOCK_SHARE): the one thing a rerun may not repeat
-            per_episode_clock_decided=[int(r[7]) for r in rows],
+            per_episode_clock_decided=[int(r[7].get("clock", 0)) for r in rows],
+            per_episode_rrt_searches=[int(r[7].get("rrt", 0)) for r in rows],
             # episode i asks for variation i % count (see _episode_row): a policy that reads
             # its instruction succeeds about as often in each
             per_episode_variation=[r[0] % count for r in rows],

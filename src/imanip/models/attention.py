@@ -152,7 +152,9 @@ class Attention(nn.Module):
         for j, r in enumerate(rows):
             if r is None or not bool(r.any()):
                 continue
-            term = torch.matmul(q_extra[j], k_extra[j].transpose(-1, -2)) * self.scale
+            # contiguous, as the shared blocks' concatenation is: the same arithmetic for the
+            # owner's rows as when every row read the block
+            term = torch.matmul(q_extra[j].contiguous(), k_extra[j].contiguous().transpose(-1, -2)) * self.scale
             logits = torch.where(r.reshape(-1, 1, 1, 1), logits + term, logits)
         if key_padding_mask is not None:
             logits = logits.masked_fill(key_padding_mask[:, None, None, :], float("-inf"))

@@ -217,6 +217,23 @@ class ExtendablePerceiverIO(nn.Module):
             total = term if total is None else total + term
         return total
 
+    def _with_prompts(self, out: Tensor, q: Tensor, routes: Optional[Sequence[str]], bsz: int) -> Tensor:
+        """The cross-attention's output plus the prompt terms each row reads: every prompt
+        nobody owns, and its own skill's owned prompt (in the order the prompts were added,
+        in one term, so a row computes what it computed before others' prompts existed)."""
+        if not len(self.prompts):
+            return out
+        shared = [n for n in self.prompts if n not in self.owned_prompts]
+        result = out
+        if shared:
+            result = out + self._prompt_term(q, shared).to(out.dtype)
+        for name in sorted(self.owned_prompts):
+            rows = self._rows(routes, (name,), bsz, out.device)
+            if bool(rows.any()):
+                own = [n for n in self.prompts if n in shared or n == name]
+                result = torch.where(rows.reshape(-1, 1, 1, 1), out + self._prompt_term(q, own).to(out.dtype), result)
+        return result
+
     def _rows(self, routes: Optional[Sequence[str]], skills, bsz: int, device) -> Tensor:
         """(B,) bool: the rows routed to one of ``skills``."""
         if routes is None:
@@ -289,15 +306,7 @@ class ExtendablePerceiverIO(nn.Module):
         q = split_heads(attn.to_q(self.cross_norm_latents(self.latents).unsqueeze(0)), attn.heads)
         k, _, v = attn.project_keys_values(context)
         out = attn.attend(q.expand(bsz, -1, -1, -1), k, v, key_padding_mask=pad)
-        prompt_term = self._prompt_term(q, [n for n in self.prompts if n not in self.owned_prompts])
-        if prompt_term is not None:
-            out = out + prompt_term.to(out.dtype)
-        # An owned prompt adds its term to its own skill's rows; the others keep theirs as is.
-        for name in sorted(self.owned_prompts):
-            rows = self._rows(routes, (name,), bsz, out.device)
-            if bool(rows.any()):
-                term = self._prompt_term(q, [name]).to(out.dtype)
-                out = torch.where(rows.reshape(-1, 1, 1, 1), out + term, out)
+        out = self._with_prompts(out, q, routes, bsz)
         latents = self.latents + attn.to_out(merge_heads(out))
         latents = latents + self.cross_ff(self.cross_ff_norm(latents))
 
