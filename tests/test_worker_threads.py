@@ -17,7 +17,8 @@ def _blas_threads() -> dict[str, int]:
 def test_blas_threads_limits_every_pool_inside_the_block_and_restores_them():
     with threadpool_limits(limits=2, user_api="blas"):  # a pool of two, even on a one-core runner
         before = _blas_threads()
-        assert before and set(before.values()) == {2}
+        # (a library built for one thread stays at one: what matters is a pool of two to limit)
+        assert 2 in before.values()
         with blas_threads(1):
             import mplib  # noqa: F401 - the planner, and the scipy it brings, inside the block
             inside = _blas_threads()
@@ -37,6 +38,7 @@ def test_single_threaded_runs_torch_and_blas_on_one_thread_and_restores_both():
     try:
         with threadpool_limits(limits=2, user_api="blas"):
             before = _blas_threads()
+            assert 2 in before.values()
             with single_threaded():
                 assert torch.get_num_threads() == 1 and set(_blas_threads().values()) == {1}
             assert torch.get_num_threads() == 2 and {k: v for k, v in _blas_threads().items() if k in before} == before
