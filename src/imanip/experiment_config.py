@@ -103,6 +103,13 @@ class ExperimentConfig:
     skill_heads: Optional[bool] = None
     #: what each new skill's head copies: "decoder" or "encoder+decoder" (plugins/heads.py)
     head_parts: Optional[str] = None
+    #: under heads, the stage's prompts and W_Q/W_K columns are read by its new skills only
+    #: (plugins/heads.py; false: by every skill, as the paper has it)
+    own_growth: Optional[bool] = None
+    #: per-skill low-rank adapters (plugins/adapters.py): rank (switches them on), scale, targets
+    adapter_rank: Optional[int] = None
+    adapter_alpha: Optional[float] = None
+    adapter_targets: Optional[str] = None
     freeze: Optional[str] = None
     #: the instruction contrast's weight and contrasted samples per batch
     #: (imanip.objectives.instruction_contrast; a weight switches it on for any method)
@@ -182,7 +189,12 @@ class ExperimentConfig:
             value = getattr(self, key)
             if value is not None and not (_finite(value) and value >= 1):
                 raise ValueError(f"{key} must be >= 1 (or none: {fallback}'s value), got {_shown(value)}")
-        for key, low in (("per_keyframe", 1), ("prompt_length", 0), ("extend_dim", 0), ("contrast_samples", 1)):
+        if self.adapter_targets is not None:
+            from .continual.plugins.adapters import adapter_targets
+
+            adapter_targets(self.adapter_targets)
+        for key, low in (("per_keyframe", 1), ("prompt_length", 0), ("extend_dim", 0), ("contrast_samples", 1),
+                         ("adapter_rank", 0)):
             value = getattr(self, key)
             if value is not None and not (_finite(value) and value >= low):
                 raise ValueError(f"{key} must be >= {low} (or none: the method's own), got {_shown(value)}")
@@ -277,7 +289,8 @@ class ExperimentConfig:
         """The method options that were set, as ``Method.configure`` takes them."""
         out = {}
         for key in ("per_keyframe", "prompt_length", "extend_dim", "distill_weight", "memory_fraction", "selector",
-                    "pool", "skill_heads", "head_parts", "contrast_weight", "contrast_samples"):
+                    "pool", "skill_heads", "head_parts", "own_growth", "adapter_rank", "adapter_alpha",
+                    "adapter_targets", "contrast_weight", "contrast_samples"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
         if self.freeze is not None:

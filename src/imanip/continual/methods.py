@@ -18,7 +18,7 @@ from typing import Any
 
 from .plugins import (
     EWC, FREEZE_POLICIES, PLUGINS, Distillation, Extension, Freeze, JointTraining, LwF, Plugin, Prompts, Replay,
-    SkillHeads, check_hooks,
+    SkillAdapters, SkillHeads, check_hooks,
 )
 
 #: values of a plugin's main option that mean "without this plugin"
@@ -164,6 +164,12 @@ def heads_contrast() -> Method:
     return heads().configure(name="heads_contrast", head_parts="encoder+language+decoder", contrast_weight=1.0)
 
 
+def adapters() -> Method:
+    """Per-skill low-rank adapters on the frozen base (beyond the paper, plugins/adapters.py):
+    each new skill a rank-4 update of every encoder and decoder layer, read by its rows only."""
+    return Method("adapters", (SkillAdapters(),))
+
+
 def r1() -> Method:
     return Method("r1")
 
@@ -179,7 +185,7 @@ def r3() -> Method:
 PRESETS = {
     "finetune": finetune, "joint": joint, "er": er, "tib": tib, "ewc": ewc, "lwf": lwf,
     "imanip": imanip_method, "imanip_heads": imanip_heads, "heads": heads,
-    "heads_contrast": heads_contrast, "r1": r1, "r2": r2, "r3": r3,
+    "heads_contrast": heads_contrast, "adapters": adapters, "r1": r1, "r2": r2, "r3": r3,
 }
 
 

@@ -14,6 +14,9 @@ Growth, for skill-incremental learning (iManip):
   skills never reach it, so old skills' outputs cannot change through it.
   :meth:`VoxelPolicy.own_growth` makes a stage's new prompts and W_Q/W_K columns private
   to its skills in the same way (only their rows read them).
+* :meth:`VoxelPolicy.add_adapters` (beyond the paper, an alternative to heads) gives new
+  skills a low-rank update of the frozen layers instead of copies, routed the same way
+  (:mod:`imanip.models.adapters`).
 
 All three leave the outputs bit-identical when they happen. They create new parameters:
 build the optimiser after them. :meth:`VoxelPolicy.parameter_groups` partitions the
@@ -38,6 +41,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 
+from .adapters import Adapted, Routing, adaptable_layers
 from .autocast import autocast_dtype
 from .conditioning import pooled_language
 from .config import PolicyConfig
@@ -58,7 +62,11 @@ from .voxelizer import NUM_VOXEL_CHANNELS, Voxelizer
 #: instruction, which needs "encoder")
 HEAD_PARTS = ("decoder", "encoder", "language", "film")
 PARAMETER_GROUPS = ("encoder", "perceiver", "perceiver_extensions", "prompts", "prompts_old", "decoder",
-                    "heads", "heads_old")
+                    "heads", "heads_old", "adapters", "adapters_old")
+#: what VoxelPolicy.add_adapters may adapt: the layers under these roots that see one row per
+#: sample (the PerceiverIO's input cross-attention reads the shared latents and prompts: left out)
+ADAPTER_TARGETS = {"encoder": ("voxel_encoder", "patchify"), "decoder": ("decoder",),
+                   "perceiver": ("perceiver.blocks", "perceiver.decoder_attn", "perceiver.lang_proj")}
 OUTPUT_KEYS = ("trans", "rot", "grip", "collision", "features")
 
 
@@ -160,6 +168,10 @@ class VoxelPolicy(nn.Module):
         self.encoder_heads = nn.ModuleDict()
         self._routes: Dict[str, str] = {}
         self._growth: List[dict] = []
+        #: the rows of the batch in flight per skill, for the adapted layers (add_adapters)
+        self.routing = Routing()
+        #: skills with low-rank adapters (add_adapters)
+        self.adapter_skills: List[str] = []
 
     # -- growth -------------------------------------------------------------------------
     @property
@@ -207,18 +219,9 @@ class VoxelPolicy(nn.Module):
         known = [k for k in table if k in self.heads]
         if known:
             raise ValueError(f"add_heads: skills already have heads: {known}")
-        for skill, texts in table.items():
-            if not texts:
-                raise ValueError(f"add_heads: skill {skill!r} has no instructions to route by")
-            taken = [t for t in texts if t in self._routes]
-            if taken:
-                raise ValueError(f"add_heads: instruction {taken[0]!r} of {skill!r} already routes to "
-                                 f"{self._routes[taken[0]]!r}")
-            for other, used in (others or {}).items():
-                shared = sorted(set(texts) & {str(t) for t in used})
-                if shared and str(other) != skill:
-                    raise ValueError(f"add_heads: instruction {shared[0]!r} of the new skill {skill!r} is also one of "
-                                     f"{other!r}'s: its head would take {other!r}'s samples over")
+        if self.adapter_skills:
+            raise ValueError("add_heads: this policy has adapters; adapters and heads are alternatives")
+        self._check_routes(table, others, "add_heads")
         new = []
         for skill, texts in table.items():
             self.heads[skill] = copy.deepcopy(self.decoder)
@@ -240,6 +243,65 @@ class VoxelPolicy(nn.Module):
             event["parts"] = list(parts)
         self._growth.append(event)
         return new
+
+    def add_adapters(self, instructions: Mapping[str, Sequence[str]], rank: int = 4, alpha: Optional[float] = None,
+                     targets: Sequence[str] = ("encoder", "decoder"),
+                     others: Optional[Mapping[str, Sequence[str]]] = None) -> List[nn.Parameter]:
+        """A rank-``rank`` update of every adaptable layer under ``targets`` (keys of
+        :data:`ADAPTER_TARGETS`) for each skill of ``{skill: its instructions}``, read by the rows
+        whose instruction is one of the skill's (:mod:`imanip.models.adapters`); zero at first,
+        so outputs stay bit-identical, and never read by another skill's rows. ``alpha``: the
+        update's scale is ``alpha / rank`` (default ``alpha = rank``). ``others`` as
+        :meth:`add_heads`' (base skills whose instructions no adapter may claim)."""
+        targets = tuple(dict.fromkeys(str(t) for t in targets))
+        unknown = [t for t in targets if t not in ADAPTER_TARGETS]
+        if not targets or unknown:
+            raise ValueError(f"add_adapters: targets must be among {sorted(ADAPTER_TARGETS)}, got {list(targets)}")
+        if len(self.heads):
+            raise ValueError("add_adapters: this policy has skill heads; adapters and heads are alternatives "
+                             "(a head's copy would not share the adapters' routing)")
+        table = {str(k): [str(t) for t in v] for k, v in dict(instructions).items()}
+        self._check_routes(table, others, "add_adapters")
+        known = [k for k in table if k in self.adapter_skills]
+        if known:
+            raise ValueError(f"add_adapters: skills already have adapters: {known}")
+        alpha = float(rank if alpha is None else alpha)
+        layers = []
+        for target in targets:
+            for root in ADAPTER_TARGETS[target]:
+                module = self.get_submodule(root)
+                layers += adaptable_layers(module, root)
+        if not layers:
+            raise ValueError(f"add_adapters: no adaptable layer under {list(targets)}")
+        new: List[nn.Parameter] = []
+        for parent, attr, _ in layers:
+            layer = getattr(parent, attr)
+            if not isinstance(layer, Adapted):
+                layer = Adapted(layer, self.routing)
+                setattr(parent, attr, layer)
+            for skill in table:
+                new += layer.add(skill, int(rank), alpha)
+        for skill, texts in table.items():
+            self._routes.update({t: skill for t in texts})
+            self.adapter_skills.append(skill)
+        self._growth.append({"op": "add_adapters", "instructions": table, "rank": int(rank), "alpha": alpha,
+                             "targets": list(targets)})
+        return new
+
+    def _check_routes(self, table: Mapping[str, Sequence[str]], others, op: str) -> None:
+        for skill, texts in table.items():
+            if not texts:
+                raise ValueError(f"{op}: skill {skill!r} has no instructions to route by")
+            taken = [t for t in texts if t in self._routes]
+            if taken:
+                raise ValueError(f"{op}: instruction {taken[0]!r} of {skill!r} already routes to "
+                                 f"{self._routes[taken[0]]!r}")
+            for other, used in (others or {}).items():
+                shared = sorted(set(texts) & {str(t) for t in used})
+                if shared and str(other) != skill:
+                    raise ValueError(f"{op}: instruction {shared[0]!r} of the new skill {skill!r} is also one of "
+                                     f"{other!r}'s: its {'adapters' if op == 'add_adapters' else 'head'} would take "
+                                     f"{other!r}'s samples over")
 
     def own_growth(self, skills: Sequence[str], prompts: Sequence[str] = (), extensions: Sequence[int] = ()) -> None:
         """Make growth private to skills that have heads: their ``prompts`` and the extension
@@ -263,6 +325,8 @@ class VoxelPolicy(nn.Module):
                 self.extend(event["d_new"])
             elif event.get("op") == "add_heads":
                 self.add_heads(event["instructions"], event.get("parts", ("decoder",)))
+            elif event.get("op") == "add_adapters":
+                self.add_adapters(event["instructions"], event["rank"], event["alpha"], event["targets"])
             elif event.get("op") == "own":
                 self.own_growth(event["skills"], event.get("prompts", ()), event.get("extensions", ()))
             else:
@@ -295,11 +359,15 @@ class VoxelPolicy(nn.Module):
         groups: Dict[str, List[Tuple[str, nn.Parameter]]] = {g: [] for g in PARAMETER_GROUPS}
         latest_prompts = set((self._latest("add_prompts") or {}).get("skills", []))
         latest_heads = set((self._latest("add_heads") or {}).get("instructions", {}))
+        latest_adapters = set((self._latest("add_adapters") or {}).get("instructions", {}))
         n_ext = sum(1 for e in self._growth if e["op"] == "extend")
         latest_ext = f".extensions.{n_ext - 1}" if n_ext else None
         for name, param in self.named_parameters():
             root = name.split(".", 1)[0]
-            if root in ("voxel_encoder", "language_encoder", "proprio_encoder"):
+            if ".adapters." in name:
+                skill = name.split(".adapters.", 1)[1].split(".", 1)[0]
+                group = "adapters" if skill in latest_adapters else "adapters_old"
+            elif root in ("voxel_encoder", "language_encoder", "proprio_encoder"):
                 group = "encoder"
             elif root == "decoder":
                 group = "decoder"
@@ -351,6 +419,12 @@ class VoxelPolicy(nn.Module):
         if low_dim.shape != (b, self.config.proprio_dim):
             raise ValueError(f"VoxelPolicy: low_dim must be ({b}, {self.config.proprio_dim}), got {tuple(low_dim.shape)}")
         texts = _instructions_list(instructions, b)
+        if not self.adapter_skills:
+            return self._forward_grid(grid, low_dim, texts, target_index)
+        with self.routing.batch(self.route(texts)):
+            return self._forward_grid(grid, low_dim, texts, target_index)
+
+    def _forward_grid(self, grid: Tensor, low_dim: Tensor, texts: List[str], target_index) -> Dict[str, Tensor]:
         lang, lang_pad = self._language(texts)
         if self.config.channels_last:
             grid = grid.contiguous(memory_format=torch.channels_last_3d)
@@ -363,7 +437,7 @@ class VoxelPolicy(nn.Module):
             feats, tokens = self._encode(texts, grid, pooled)
             proprio = self.proprio_encoder(low_dim)
             language = pooled if self.config.language_film else None
-            routes = self.route(texts) if self._routes else None
+            routes = self.route(texts) if self.heads else None
             out_tokens, _ = self.perceiver(tokens, lang, lang_pad, proprio, pooled=language, routes=routes)
             out = self._decode(texts, out_tokens, feats, low_dim, target_index, language)
         return {k: out[k].float() for k in OUTPUT_KEYS + ("offset",) if k in out}
@@ -375,7 +449,7 @@ class VoxelPolicy(nn.Module):
                    for own in self.encoder_heads.values())
 
     def route(self, texts: Sequence[str]) -> List[str]:
-        """Per instruction, the head that decodes it ("" for the shared decoder)."""
+        """Per instruction, the skill whose own parts (head or adapters) read it ("" for none)."""
         return [self._routes.get(t, "") for t in texts]
 
     def _language(self, texts) -> Tuple[Tensor, Tensor]:

@@ -5,6 +5,7 @@ plugins; :data:`PLUGINS` maps each plugin's ``kind`` to its class, and a new plu
 subclass of :class:`Plugin` (it need not be registered to be used in a method).
 """
 
+from .adapters import SkillAdapters
 from .anchor import Anchor
 from .base import HOOKS, Plugin, PluginStepHooks, StageContext, check_hooks
 from .contrast import InstructionContrast
@@ -19,10 +20,10 @@ from .replay import Replay, sample_stats
 from .teacher import TeacherPlugin, make_teacher
 
 PLUGINS = {cls.kind: cls for cls in (Replay, Prompts, Extension, Freeze, Distillation, LwF, EWC, JointTraining,
-                                     InstructionContrast, SkillHeads, Anchor)}
+                                     InstructionContrast, SkillHeads, Anchor, SkillAdapters)}
 
 __all__ = [
     "Plugin", "StageContext", "HOOKS", "check_hooks", "PluginStepHooks", "TeacherPlugin", "Replay", "Prompts", "Extension", "Freeze", "Distillation", "LwF",
-    "EWC", "JointTraining", "InstructionContrast", "SkillHeads", "Anchor", "PLUGINS", "FREEZE_POLICIES", "freeze_groups", "make_teacher",
+    "EWC", "JointTraining", "InstructionContrast", "SkillHeads", "SkillAdapters", "Anchor", "PLUGINS", "FREEZE_POLICIES", "freeze_groups", "make_teacher",
     "sample_stats",
 ]

@@ -1,0 +1,57 @@
+"""The adapters preset: old skills bit-identical over two stages, a stage trains only its new
+skill's adapters, and a stopped stage resumes to the same weights."""
+
+import torch
+from synthetic_data import synthetic_dataset
+from test_heads_exactness import KEYS, SKILLS, _Record
+
+from imanip.continual import ContinualLearner, LearnerConfig, Scenario, preset
+from imanip.continual.methods import Method
+from imanip.evaluation.offline import offline_evaluator
+from imanip.training import TrainConfig
+
+
+def _datasets(skills=SKILLS):
+    return {s: synthetic_dataset(n=8, seed=i, skill=s) for i, s in enumerate(skills)}
+
+
+def test_old_skills_stay_bit_identical_and_each_stage_trains_its_adapters_alone(tmp_path):
+    datasets = _datasets()
+    cfg = LearnerConfig(train=TrainConfig(steps=4, batch_size=4, lr=1e-2, warmup_steps=1, progress=False), stats_batch=4)
+    method = preset("adapters").configure(adapter_rank=2)
+    learner = ContinualLearner(Scenario.parse("B1-2N1", list(SKILLS)), Method("adapters", method.plugins + (_Record(),)),
+                               datasets, offline_evaluator(datasets), tmp_path, cfg, log=lambda *_: None)
+    doc = learner.run()
+    policy = learner.module.policy
+    assert policy.adapter_skills == ["s1", "s2"] and not policy.heads
+    trainable = doc["stages"][2]["trainable_params"]
+    assert trainable == sum(p.numel() for _, p in policy.parameter_groups()["adapters"])
+    assert trainable <= 0.2 * doc["stages"][2]["total_params"]
+    seen = next(p for p in learner.plugins if isinstance(p, _Record)).seen
+    for stage in (1, 2):
+        for k in KEYS:
+            assert torch.equal(seen[0]["s0"][k], seen[stage]["s0"][k]), (stage, k)
+            assert torch.equal(seen[0]["mixed"][k][:2], seen[stage]["mixed"][k][:2]), (stage, k)
+    assert not torch.equal(seen[0]["mixed"][("q", "trans")][2:4], seen[1]["mixed"][("q", "trans")][2:4])
+    assert all(torch.equal(seen[1]["mixed"][k][2:4], seen[2]["mixed"][k][2:4]) for k in KEYS)
+    assert not torch.equal(seen[1]["mixed"][("q", "trans")][4:], seen[2]["mixed"][("q", "trans")][4:])
+
+
+def test_a_stopped_adapter_stage_resumes_to_the_same_weights(tmp_path):
+    datasets = _datasets(SKILLS[:2])
+    cfg = LearnerConfig(train=TrainConfig(steps=3, batch_size=2, warmup_steps=1, checkpoint_every=1, progress=False),
+                        stats_batch=4)
+
+    def learner(out):
+        return ContinualLearner(Scenario.parse("B1-1N1", list(SKILLS[:2])), preset("adapters").configure(adapter_rank=2),
+                                datasets, offline_evaluator(datasets), out, cfg, log=lambda *_: None)
+
+    full = learner(tmp_path / "full")
+    full.run()
+    part = learner(tmp_path / "part")
+    assert part.run(stop_in_stage=(1, 2)) == {"stopped_at": (1, 2)}
+    resumed = learner(tmp_path / "part")
+    resumed.run(resume=True)
+    a, b = full.module.policy.state_dict(), resumed.module.policy.state_dict()
+    assert set(a) == set(b) and any(".adapters.s1." in k for k in a)
+    assert all(torch.equal(a[k], b[k]) for k in a)
