@@ -86,21 +86,30 @@ def closed_loop_detail(res: dict) -> dict:
 
 def base_success(base: Path, skills, episodes: int, max_keyframes: int, workers: int, module, log) -> dict:
     """The base policy's closed loop on its skills, computed once per base file and episode count."""
+    import hashlib
+    import json
+
     from imanip.evaluation import evaluate_skills
+    from imanip.evaluation.cache import key_fields, runtime_fields
     from imanip.files import atomic_write_json, read_json, sha256
 
-    cache = base.with_name(f"{base.name}.eval{episodes}.json")
     digest = sha256(base)
+    # the evaluation's whole key (code digest, executor, runtime, versions), as EvalCache keys it:
+    # a file of other evaluation code is another file, never read for this one
+    key = {s: key_fields(f"sha256:{digest}", s, episodes, max_keyframes=max_keyframes, runtime=runtime_fields(module))
+           for s in skills}
+    tag = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    cache = base.with_name(f"{base.name}.eval{episodes}.{tag}.json")
     if cache.is_file():
         doc = read_json(cache, "base evaluation")
-        if doc.get("sha256") == digest and all(s in doc["success"] for s in skills):
+        if doc.get("sha256") == digest and doc.get("key") == key and all(s in doc["success"] for s in skills):
             log(f"base closed loop from {cache}")
             return doc
     log(f"base closed loop: {episodes} episodes x {list(skills)}")
     res = evaluate_skills(module, list(skills), episodes, max_keyframes=max_keyframes, workers=workers)
     seconds = res.pop("_seconds", None)
-    doc = dict(sha256=digest, episodes=episodes, seconds=seconds, success={s: r["success"] for s, r in res.items()},
-               detail=closed_loop_detail(res))
+    doc = dict(sha256=digest, key=key, episodes=episodes, seconds=seconds,
+               success={s: r["success"] for s, r in res.items()}, detail=closed_loop_detail(res))
     atomic_write_json(cache, doc)
     return doc
 
