@@ -113,7 +113,9 @@ def test_a_gradient_projection_plugin_runs_inside_every_step(conflicting, tmp_pa
     base = [(h, s) for s in range(1, BASE_STEPS + 1) for h in hooks]
     assert plugin.calls == base + [(h, s) for s in (1, 2, 3) for h in hooks]
     # the second stage projected: no applied gradient points against the old skill's
-    assert len(plugin.dots_after) == 3 and all(d >= -1e-6 * (1 + abs(d)) for d in plugin.dots_after)
+    # (a projected dot product is zero up to float rounding, relative to what it was)
+    assert len(plugin.dots_after) == 3
+    assert all(a >= -1e-4 * abs(b) - 1e-6 for b, a in zip(plugin.dots_before, plugin.dots_after)), plugin.dots_after
     # and the projection really acted: a step whose gradient pointed against the old skill's
     # was turned onto the half-space's boundary (its dot product from negative to ~0)
     turned = [(b, a) for b, a in zip(plugin.dots_before, plugin.dots_after) if b < 0]
