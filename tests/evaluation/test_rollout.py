@@ -11,8 +11,14 @@ pytestmark = pytest.mark.sim
 @pytest.mark.parametrize("planner", ["screw", "rrt"])
 def test_episodes_are_reproducible_and_workers_do_not_change_results(simulator, planner):
     # "rrt" plans every keyframe with RRT-Connect; it and the IK's random restarts are
-    # seeded from each episode's seed, so what a worker ran before changes nothing.
-    module = make_policy("cpu", seed=0 if planner == "screw" else 1)
+    # seeded from each episode's seed, so what a worker ran before changes nothing. The shipped
+    # base policy of these two skills: an untrained one's keyframes are mostly out of reach, and
+    # a keyframe IK cannot reach is never planned.
+    from pathlib import Path
+
+    from imanip.training.checkpoint import load_policy
+
+    module, _ = load_policy(Path(__file__).resolve().parents[2] / "docs" / "results" / "policies" / "b2_base.pt")
     # Workers compute with one thread each; bf16 sums depend on how a reduction is split over
     # threads, and an untrained policy's near-tied logits would turn that into another keyframe.
     threads = torch.get_num_threads()
