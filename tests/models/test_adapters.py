@@ -98,3 +98,26 @@ def test_bad_adapter_requests_are_named():
         policy.add_adapters(NEW)
     with pytest.raises(ValueError, match="adapters and heads are alternatives"):
         policy.add_heads({"stack": ["stack the blocks"]})
+
+
+def test_acting_on_one_skills_batch_runs_the_merged_weights_and_follows_their_changes():
+    torch.manual_seed(3)
+    module = VoxelPolicyModule(VoxelPolicy(tiny_config())).eval()
+    module.policy.add_adapters(NEW, rank=2, targets=("encoder", "decoder", "perceiver"))
+    _perturb(module.policy, "push")
+    row = make_batch(batch=4)[2:3]
+    merged = _outputs(module, row)  # no gradient, every row the adapter's skill: merged weights
+    with torch.enable_grad():
+        out = module(row.clone())
+        summed = {k: out[k].detach() for k in HEADS}  # W x + U D x
+    for k in HEADS:
+        torch.testing.assert_close(merged[k], summed[k], rtol=1e-4, atol=1e-4)
+    layer = module.policy.decoder.trans_head
+    assert layer._merged is not None and layer._merged[0][0] == "push"
+    _perturb(module.policy, "push")  # an update in place: the cached merge must not be served
+    again = _outputs(module, row)
+    with torch.enable_grad():
+        out = module(row.clone())
+        fresh = {k: out[k].detach() for k in HEADS}
+    assert not torch.equal(again[("q", "trans")], merged[("q", "trans")])
+    torch.testing.assert_close(again[("q", "trans")], fresh[("q", "trans")], rtol=1e-4, atol=1e-4)

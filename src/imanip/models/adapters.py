@@ -6,6 +6,10 @@ every adapted layer ``W`` of the shared network gets, per new skill ``s``, a ran
 to ``r`` channels; ``U_s`` is a pointwise map from ``r`` back to the layer's outputs and starts
 at exactly zero, so adding an adapter leaves every output bit-identical.
 
+Acting (no gradient), a batch whose rows are all one skill's runs that skill's merged weight
+``W + (alpha / r) U D`` instead, cached until either changes, so an episode's forward pass costs
+what it costs without adapters.
+
 Routing: a batch's rows each belong to one skill (the policy's instruction table, as for skill
 heads). :class:`Adapted` computes the shared layer on the whole batch and adds a skill's update
 on that skill's rows only (``torch.where``), so every other row is what the shared layer alone
@@ -47,6 +51,10 @@ class Routing:
             yield
         finally:
             self._routes, self._masks = previous, masks
+
+    def covers(self, skill: str, batch: int) -> bool:
+        """Whether every row of the batch in flight is ``skill``'s."""
+        return self._routes is not None and len(self._routes) == batch and all(r == skill for r in self._routes)
 
     def rows(self, skill: str, batch: int, device) -> Optional[Tensor]:
         """(batch,) bool of the rows routed to ``skill``, or None when there are none."""
@@ -97,6 +105,18 @@ class LowRank(nn.Module):
     def forward(self, x: Tensor, *args, **kwargs) -> Tensor:
         return self.up(self.down(x, *args, **kwargs)) * self.scale
 
+    def delta_weight(self) -> Tensor:
+        """The update as a weight of the adapted layer's shape: ``scale * up o down``."""
+        up = self.up.weight.reshape(self.up.weight.shape[0], self.up.weight.shape[1])  # (out, rank)
+        down = self.down.weight
+        if isinstance(self.down, nn.Linear):
+            delta = up @ down
+        elif isinstance(self.down, nn.ConvTranspose3d):
+            delta = torch.einsum("irxyz,or->ioxyz", down, up)  # (in, out, k, k, k)
+        else:
+            delta = torch.einsum("or,rixyz->oixyz", up, down)  # (out, in, k, k, k)
+        return delta * self.scale
+
 
 class Adapted(nn.Module):
     """A shared layer (``base``) and the low-rank updates of the skills that have one."""
@@ -107,6 +127,7 @@ class Adapted(nn.Module):
         self.adapters = nn.ModuleDict()
         # not a submodule: one routing object for the whole policy, no state of its own
         object.__setattr__(self, "routing", routing)
+        self._merged: Optional[tuple] = None
 
     def add(self, skill: str, rank: int, alpha: float) -> list:
         if skill in self.adapters:
@@ -114,7 +135,27 @@ class Adapted(nn.Module):
         self.adapters[skill] = LowRank(self.base, rank, alpha)
         return list(self.adapters[skill].parameters())
 
+    def _merged_weight(self, skill: str) -> Tensor:
+        """``W + delta`` of one skill, kept while neither changes (in-place updates and
+        ``load_state_dict`` bump a tensor's version)."""
+        update = self.adapters[skill]
+        key = (skill, self.base.weight._version, update.down.weight._version, update.up.weight._version,
+               self.base.weight.data_ptr())
+        if self._merged is None or self._merged[0] != key:
+            with torch.no_grad():
+                self._merged = (key, self.base.weight + update.delta_weight().to(self.base.weight.dtype))
+        return self._merged[1]
+
     def forward(self, x: Tensor, *args, **kwargs) -> Tensor:
+        if not torch.is_grad_enabled() and len(self.adapters):
+            # Acting (no gradient), a batch of one skill's rows runs its merged weight: one layer's
+            # cost, as without adapters (rounding may differ from the unmerged sum in the last bits)
+            only = [s for s in self.adapters if self.routing.covers(s, x.shape[0])]
+            if only:
+                weights = {"weight": self._merged_weight(only[0])}
+                if getattr(self.base, "bias", None) is not None:
+                    weights["bias"] = self.base.bias
+                return torch.func.functional_call(self.base, weights, (x, *args), kwargs)
         out = self.base(x, *args, **kwargs)
         for skill, update in self.adapters.items():
             rows = self.routing.rows(skill, out.shape[0], out.device)
