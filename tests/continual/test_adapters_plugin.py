@@ -3,10 +3,13 @@ skill's adapters, and a stopped stage resumes to the same weights."""
 
 import torch
 from synthetic_data import synthetic_dataset
-from test_heads_exactness import KEYS, SKILLS, _Record
+from dataclasses import dataclass
+
+from test_heads_exactness import KEYS, SKILLS, _batch, _outputs, _Record
 
 from imanip.continual import ContinualLearner, LearnerConfig, Scenario, preset
 from imanip.continual.methods import Method
+from imanip.continual.plugins import Plugin
 from imanip.evaluation.offline import offline_evaluator
 from imanip.training import TrainConfig
 
@@ -15,11 +18,25 @@ def _datasets(skills=SKILLS):
     return {s: synthetic_dataset(n=8, seed=i, skill=s) for i, s in enumerate(skills)}
 
 
+@dataclass
+class _ActFirst(Plugin):
+    """Acts on the new skill's batch after growth and before training (as a stage's probe does),
+    so that a merge kept from then would be served stale afterwards."""
+
+    kind = "act_first"
+
+    def training_skills(self, ctx, skills):
+        if ctx.stage.index > 0:
+            _outputs(ctx.module, ctx.datasets, tuple(ctx.stage.new))
+        return skills
+
+
 def test_old_skills_stay_bit_identical_and_each_stage_trains_its_adapters_alone(tmp_path):
     datasets = _datasets()
     cfg = LearnerConfig(train=TrainConfig(steps=4, batch_size=4, lr=1e-2, warmup_steps=1, progress=False), stats_batch=4)
     method = preset("adapters").configure(adapter_rank=2)
-    learner = ContinualLearner(Scenario.parse("B1-2N1", list(SKILLS)), Method("adapters", method.plugins + (_Record(),)),
+    learner = ContinualLearner(Scenario.parse("B1-2N1", list(SKILLS)),
+                               Method("adapters", method.plugins + (_ActFirst(), _Record())),
                                datasets, offline_evaluator(datasets), tmp_path, cfg, log=lambda *_: None)
     doc = learner.run()
     policy = learner.module.policy
@@ -35,6 +52,14 @@ def test_old_skills_stay_bit_identical_and_each_stage_trains_its_adapters_alone(
     assert not torch.equal(seen[0]["mixed"][("q", "trans")][2:4], seen[1]["mixed"][("q", "trans")][2:4])
     assert all(torch.equal(seen[1]["mixed"][k][2:4], seen[2]["mixed"][k][2:4]) for k in KEYS)
     assert not torch.equal(seen[1]["mixed"][("q", "trans")][4:], seen[2]["mixed"][("q", "trans")][4:])
+    # acting on one skill's batch runs its merged weights: they hold what the stage trained
+    # (the optimiser's in-place updates included), as the unmerged sum does
+    td = _batch(learner.module, datasets, ("s2",))
+    learner.module.eval()
+    with torch.no_grad():
+        merged = learner.module(td.clone())[("q", "trans")]
+    summed = learner.module(td.clone())[("q", "trans")].detach()
+    torch.testing.assert_close(merged, summed, rtol=1e-4, atol=1e-4)
 
 
 def test_a_stopped_adapter_stage_resumes_to_the_same_weights(tmp_path):

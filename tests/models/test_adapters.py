@@ -112,9 +112,14 @@ def test_acting_on_one_skills_batch_runs_the_merged_weights_and_follows_their_ch
         summed = {k: out[k].detach() for k in HEADS}  # W x + U D x
     for k in HEADS:
         torch.testing.assert_close(merged[k], summed[k], rtol=1e-4, atol=1e-4)
-    layer = module.policy.decoder.trans_head
-    assert layer._merged is not None and layer._merged[0][0] == "push"
-    _perturb(module.policy, "push")  # an update in place: the cached merge must not be served
+    # a step of the trainer's fused Adam, which updates in place without bumping the tensors'
+    # versions: a merge kept from before must not be served
+    params = [p for n, p in module.policy.named_parameters() if ".adapters.push." in n]
+    optimiser = torch.optim.Adam(params, lr=0.1, fused=True)
+    with torch.enable_grad():
+        out = module(row.clone())
+        sum(out[k].square().mean() for k in HEADS).backward()
+    optimiser.step()
     again = _outputs(module, row)
     with torch.enable_grad():
         out = module(row.clone())

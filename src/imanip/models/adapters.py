@@ -7,7 +7,7 @@ to ``r`` channels; ``U_s`` is a pointwise map from ``r`` back to the layer's out
 at exactly zero, so adding an adapter leaves every output bit-identical.
 
 Acting (no gradient), a batch whose rows are all one skill's runs that skill's merged weight
-``W + (alpha / r) U D`` instead, cached until either changes, so an episode's forward pass costs
+``W + (alpha / r) U D`` instead (merged at every call), so an episode's forward pass costs about
 what it costs without adapters.
 
 Routing: a batch's rows each belong to one skill (the policy's instruction table, as for skill
@@ -127,7 +127,6 @@ class Adapted(nn.Module):
         self.adapters = nn.ModuleDict()
         # not a submodule: one routing object for the whole policy, no state of its own
         object.__setattr__(self, "routing", routing)
-        self._merged: Optional[tuple] = None
 
     def add(self, skill: str, rank: int, alpha: float) -> list:
         if skill in self.adapters:
@@ -136,15 +135,10 @@ class Adapted(nn.Module):
         return list(self.adapters[skill].parameters())
 
     def _merged_weight(self, skill: str) -> Tensor:
-        """``W + delta`` of one skill, kept while neither changes (in-place updates and
-        ``load_state_dict`` bump a tensor's version)."""
-        update = self.adapters[skill]
-        key = (skill, self.base.weight._version, update.down.weight._version, update.up.weight._version,
-               self.base.weight.data_ptr())
-        if self._merged is None or self._merged[0] != key:
-            with torch.no_grad():
-                self._merged = (key, self.base.weight + update.delta_weight().to(self.base.weight.dtype))
-        return self._merged[1]
+        """``W + delta`` of one skill, computed at every call: a cache keyed on tensor versions
+        went stale under the fused optimiser's in-place updates, and the merge (a rank-r product
+        and an add) costs little beside the layer it replaces."""
+        return self.base.weight + self.adapters[skill].delta_weight().to(self.base.weight.dtype)
 
     def forward(self, x: Tensor, *args, **kwargs) -> Tensor:
         if not torch.is_grad_enabled() and len(self.adapters):
