@@ -60,7 +60,9 @@ def main(argv=None) -> int:
     module.eval()
     env_id, count = suite().env_id(args.skill), suite().skill_class(args.skill).num_variations()
     expert_env = ManiSkillEnv(env_id, obs_mode="state", action_mode="keyframe")
-    env = ManiSkillEnv(env_id, obs_mode="rgbd", action_mode="keyframe", max_keyframes=args.max_keyframes)
+    # as evaluation builds it (rollout._episode_env): a fresh scene per episode
+    env = ManiSkillEnv(env_id, obs_mode="rgbd", action_mode="keyframe", max_keyframes=args.max_keyframes,
+                       fresh_scene=True)
     summary = dict(episodes=0, success=0, ended={}, failures={})
     try:
         for i in range(args.start, args.start + args.episodes):
