@@ -1,11 +1,11 @@
 """The adapters preset: old skills bit-identical over two stages, a stage trains only its new
 skill's adapters, and a stopped stage resumes to the same weights."""
 
-import torch
-from synthetic_data import synthetic_dataset
 from dataclasses import dataclass
 
-from test_heads_exactness import KEYS, SKILLS, _batch, _outputs, _Record
+import torch
+from stage_checks import SKILLS, Record, assert_old_skills_exact, batch_of, outputs, resumed_and_uninterrupted
+from synthetic_data import synthetic_dataset
 
 from imanip.continual import ContinualLearner, LearnerConfig, Scenario, preset
 from imanip.continual.methods import Method
@@ -27,7 +27,7 @@ class _ActFirst(Plugin):
 
     def training_skills(self, ctx, skills):
         if ctx.stage.index > 0:
-            _outputs(ctx.module, ctx.datasets, tuple(ctx.stage.new))
+            outputs(ctx.module, ctx.datasets, tuple(ctx.stage.new))
         return skills
 
 
@@ -36,7 +36,7 @@ def test_old_skills_stay_bit_identical_and_each_stage_trains_its_adapters_alone(
     cfg = LearnerConfig(train=TrainConfig(steps=4, batch_size=4, lr=1e-2, warmup_steps=1, progress=False), stats_batch=4)
     method = preset("adapters").configure(adapter_rank=2)
     learner = ContinualLearner(Scenario.parse("B1-2N1", list(SKILLS)),
-                               Method("adapters", method.plugins + (_ActFirst(), _Record())),
+                               Method("adapters", method.plugins + (_ActFirst(), Record())),
                                datasets, offline_evaluator(datasets), tmp_path, cfg, log=lambda *_: None)
     doc = learner.run()
     policy = learner.module.policy
@@ -44,17 +44,10 @@ def test_old_skills_stay_bit_identical_and_each_stage_trains_its_adapters_alone(
     trainable = doc["stages"][2]["trainable_params"]
     assert trainable == sum(p.numel() for _, p in policy.parameter_groups()["adapters"])
     assert trainable <= 0.2 * doc["stages"][2]["total_params"]
-    seen = next(p for p in learner.plugins if isinstance(p, _Record)).seen
-    for stage in (1, 2):
-        for k in KEYS:
-            assert torch.equal(seen[0]["s0"][k], seen[stage]["s0"][k]), (stage, k)
-            assert torch.equal(seen[0]["mixed"][k][:2], seen[stage]["mixed"][k][:2]), (stage, k)
-    assert not torch.equal(seen[0]["mixed"][("q", "trans")][2:4], seen[1]["mixed"][("q", "trans")][2:4])
-    assert all(torch.equal(seen[1]["mixed"][k][2:4], seen[2]["mixed"][k][2:4]) for k in KEYS)
-    assert not torch.equal(seen[1]["mixed"][("q", "trans")][4:], seen[2]["mixed"][("q", "trans")][4:])
+    assert_old_skills_exact(next(p for p in learner.plugins if isinstance(p, Record)).seen)
     # acting on one skill's batch runs its merged weights: they hold what the stage trained
     # (the optimiser's in-place updates included), as the unmerged sum does
-    td = _batch(learner.module, datasets, ("s2",))
+    td = batch_of(learner.module, datasets, ("s2",))
     learner.module.eval()
     with torch.no_grad():
         merged = learner.module(td.clone())[("q", "trans")]
@@ -71,12 +64,6 @@ def test_a_stopped_adapter_stage_resumes_to_the_same_weights(tmp_path):
         return ContinualLearner(Scenario.parse("B1-1N1", list(SKILLS[:2])), preset("adapters").configure(adapter_rank=2),
                                 datasets, offline_evaluator(datasets), out, cfg, log=lambda *_: None)
 
-    full = learner(tmp_path / "full")
-    full.run()
-    part = learner(tmp_path / "part")
-    assert part.run(stop_in_stage=(1, 2)) == {"stopped_at": (1, 2)}
-    resumed = learner(tmp_path / "part")
-    resumed.run(resume=True)
-    a, b = full.module.policy.state_dict(), resumed.module.policy.state_dict()
+    a, b = resumed_and_uninterrupted(learner, tmp_path)
     assert set(a) == set(b) and any(".adapters.s1." in k for k in a)
     assert all(torch.equal(a[k], b[k]) for k in a)

@@ -1,64 +1,15 @@
 """Every shipped preset that gives a skill its own parts leaves the old skills' outputs
 bit-identical, over two incremental stages, while the new skills' outputs move."""
 
-from dataclasses import dataclass
-
 import pytest
 import torch
+from stage_checks import KEYS, SKILLS, Record, assert_old_skills_exact, outputs
 from synthetic_data import synthetic_dataset
 
 from imanip.continual import ContinualLearner, LearnerConfig, Scenario, preset
 from imanip.continual.methods import Method
-from imanip.continual.plugins import Plugin
-from imanip.data.batches import to_policy_batch
 from imanip.evaluation.offline import offline_evaluator
 from imanip.training import TrainConfig
-
-KEYS = (("q", "trans"), ("q", "rot"), ("q", "grip"), ("q", "collision"), "features")
-SKILLS = ("s0", "s1", "s2")
-
-
-def _batch(module, datasets, skills):
-    """Two rows of each of ``skills``, in one batch (a mixed batch, as replay makes them)."""
-    cfg = module.policy.config
-    parts, texts = [], []
-    for s in skills:
-        rows = datasets[s].data[:2]
-        parts.append(rows)
-        texts += datasets[s].instructions_for(rows.get("episode"))
-    return to_policy_batch(torch.cat(parts), cfg.scene_bounds, cfg.voxel_size, texts)
-
-
-def _outputs(module, datasets, skills):
-    td = _batch(module, datasets, skills)
-    was = module.training
-    module.eval()
-    with torch.no_grad():
-        out = module(td)
-    module.train(was)
-    return {k: out.get(k).clone() for k in KEYS}
-
-
-@dataclass
-class _Record(Plugin):
-    """Outputs on one skill's batch and on a mixed batch at the end of every stage."""
-
-    kind = "record"
-    mixed: tuple = SKILLS
-
-    def start(self, config):
-        self.seen = {}
-
-    def after_training(self, ctx):
-        self.seen[ctx.stage.index] = {
-            "s0": _outputs(ctx.module, ctx.datasets, ("s0",)),
-            "mixed": _outputs(ctx.module, ctx.datasets, self.mixed),
-        }
-
-
-def _rows(out, rows):
-    return {k: v[rows] for k, v in out.items()}
-
 
 @pytest.mark.parametrize("name", ["heads", "imanip_heads", "heads_contrast"])
 def test_old_skills_stay_bit_identical_under_every_heads_preset(tmp_path, name):
@@ -67,7 +18,7 @@ def test_old_skills_stay_bit_identical_under_every_heads_preset(tmp_path, name):
     method = preset(name)
     if name == "imanip_heads":
         method = method.configure(per_keyframe=1)
-    learner = ContinualLearner(Scenario.parse("B1-2N1", list(SKILLS)), Method(name, method.plugins + (_Record(),)),
+    learner = ContinualLearner(Scenario.parse("B1-2N1", list(SKILLS)), Method(name, method.plugins + (Record(),)),
                                datasets, offline_evaluator(datasets), tmp_path, cfg, log=lambda *_: None)
     learner.run()
     policy = learner.module.policy
@@ -76,15 +27,7 @@ def test_old_skills_stay_bit_identical_under_every_heads_preset(tmp_path, name):
     assert [o for o in policy.perceiver.extension_owners] == [("s1",), ("s2",)]
     assert all(policy.perceiver.prompt_gates[s].item() != 0 for s in ("s1", "s2"))
     assert all(b.attn.to_k.extensions[j].abs().sum() > 0 for b in policy.perceiver.blocks for j in (0, 1))
-    seen = next(p for p in learner.plugins if isinstance(p, _Record)).seen
-    for stage in (1, 2):
-        for k in KEYS:
-            assert torch.equal(seen[0]["s0"][k], seen[stage]["s0"][k]), (stage, k)
-            # s0's rows of a mixed batch too (rows 0-1), and s1's after its own stage (rows 2-3)
-            assert torch.equal(seen[0]["mixed"][k][:2], seen[stage]["mixed"][k][:2]), (stage, k)
-        assert not torch.equal(seen[0]["mixed"][("q", "trans")][2:4], seen[1]["mixed"][("q", "trans")][2:4])
-    assert all(torch.equal(seen[1]["mixed"][k][2:4], seen[2]["mixed"][k][2:4]) for k in KEYS)
-    assert not torch.equal(seen[1]["mixed"][("q", "trans")][4:], seen[2]["mixed"][("q", "trans")][4:])
+    assert_old_skills_exact(next(p for p in learner.plugins if isinstance(p, Record)).seen)
 
 
 def test_shared_growth_moves_the_old_skills_which_is_why_heads_own_it(tmp_path):
@@ -94,10 +37,10 @@ def test_shared_growth_moves_the_old_skills_which_is_why_heads_own_it(tmp_path):
     cfg = LearnerConfig(train=TrainConfig(steps=4, batch_size=4, lr=1e-2, warmup_steps=1, progress=False), stats_batch=4)
     method = preset("heads").configure(own_growth=False)
     learner = ContinualLearner(Scenario.parse("B1-1N1", list(SKILLS[:2])),
-                               Method("heads", method.plugins + (_Record(mixed=SKILLS[:2]),)),
+                               Method("heads", method.plugins + (Record(mixed=SKILLS[:2]),)),
                                datasets, offline_evaluator(datasets), tmp_path, cfg, log=lambda *_: None)
     learner.run()
-    seen = next(p for p in learner.plugins if isinstance(p, _Record)).seen
+    seen = next(p for p in learner.plugins if isinstance(p, Record)).seen
     assert not learner.module.policy.perceiver.owned_prompts
     assert not torch.equal(seen[0]["s0"][("q", "trans")], seen[1]["s0"][("q", "trans")])
 
@@ -112,8 +55,8 @@ def test_owned_growth_replays_from_the_growth_log(tmp_path):
 
     loaded, _ = load_policy(tmp_path / "policies" / "stage_1.pt")
     assert loaded.policy.perceiver.owned_prompts == {"s1"} and loaded.policy.perceiver.extension_owners == [("s1",)]
-    a = _outputs(learner.module, datasets, SKILLS[:2])
-    b = _outputs(loaded, datasets, SKILLS[:2])
+    a = outputs(learner.module, datasets, SKILLS[:2])
+    b = outputs(loaded, datasets, SKILLS[:2])
     assert all(torch.equal(a[k], b[k]) for k in KEYS)
 
 
@@ -161,7 +104,7 @@ def test_owning_its_growth_leaves_the_new_skills_learning_bit_identical(tmp_path
     a, b = runs[True].policy.state_dict(), runs[False].policy.state_dict()
     assert set(a) == set(b)
     assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])][:5]
-    new_a, new_b = _outputs(runs[True], datasets, ("s1",)), _outputs(runs[False], datasets, ("s1",))
+    new_a, new_b = outputs(runs[True], datasets, ("s1",)), outputs(runs[False], datasets, ("s1",))
     assert all(torch.equal(new_a[k], new_b[k]) for k in KEYS)
-    old_a, old_b = _outputs(runs[True], datasets, ("s0",)), _outputs(runs[False], datasets, ("s0",))
+    old_a, old_b = outputs(runs[True], datasets, ("s0",)), outputs(runs[False], datasets, ("s0",))
     assert not torch.equal(old_a[("q", "trans")], old_b[("q", "trans")]), "shared growth moves s0; owned does not"

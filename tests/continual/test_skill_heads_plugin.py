@@ -3,6 +3,7 @@
 from dataclasses import dataclass
 
 import torch
+from stage_checks import resumed_and_uninterrupted
 from synthetic_data import synthetic_dataset
 
 from imanip.continual import ContinualLearner, LearnerConfig, Scenario, preset
@@ -70,12 +71,6 @@ def test_a_stopped_stage_resumes_to_the_same_heads(tmp_path):
         return ContinualLearner(Scenario.parse("B1-1N1", ["s0", "s1"]), preset("imanip_heads").configure(per_keyframe=1),
                                 datasets, offline_evaluator(datasets), out, cfg, log=lambda *_: None)
 
-    full = learner(tmp_path / "full")
-    full.run()
-    part = learner(tmp_path / "part")
-    assert part.run(stop_in_stage=(1, 2)) == {"stopped_at": (1, 2)}
-    resumed = learner(tmp_path / "part")
-    resumed.run(resume=True)
-    a, b = full.module.policy.state_dict(), resumed.module.policy.state_dict()
+    a, b = resumed_and_uninterrupted(learner, tmp_path)
     assert set(a) == set(b) and any(k.startswith("heads.s1.") for k in a)
     assert all(torch.equal(a[k], b[k]) for k in a)

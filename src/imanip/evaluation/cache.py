@@ -170,18 +170,16 @@ def runtime_fields(module) -> dict:
     from ..models.autocast import autocast_dtype
     from ..models.policy import VoxelPolicy, VoxelPolicyModule
 
-    import torch as _torch
-
     policy = module.policy if isinstance(module, VoxelPolicyModule) else module
     try:
         device = next(policy.parameters()).device
     except (StopIteration, AttributeError):
-        device = _torch.device("cpu")
+        device = torch.device("cpu")
     dtype = None
     if isinstance(policy, VoxelPolicy):
         found = autocast_dtype(policy.config.autocast, device)
         dtype = None if found is None else str(found)
-    return dict(device=str(device), autocast=dtype, threads=dict(EPISODE_THREADS), torch=_torch.__version__)
+    return dict(device=str(device), autocast=dtype, threads=dict(EPISODE_THREADS), torch=torch.__version__)
 
 
 def simulator_versions() -> dict:

@@ -221,7 +221,7 @@ class VoxelPolicy(nn.Module):
             raise ValueError(f"add_heads: skills already have heads: {known}")
         if self.adapter_skills:
             raise ValueError("add_heads: this policy has adapters; adapters and heads are alternatives")
-        self._check_routes(table, others, "add_heads")
+        self._check_routes(table, others, "add_heads", "head")
         new = []
         for skill, texts in table.items():
             self.heads[skill] = copy.deepcopy(self.decoder)
@@ -261,7 +261,7 @@ class VoxelPolicy(nn.Module):
             raise ValueError("add_adapters: this policy has skill heads; adapters and heads are alternatives "
                              "(a head's copy would not share the adapters' routing)")
         table = {str(k): [str(t) for t in v] for k, v in dict(instructions).items()}
-        self._check_routes(table, others, "add_adapters")
+        self._check_routes(table, others, "add_adapters", "adapters")
         known = [k for k in table if k in self.adapter_skills]
         if known:
             raise ValueError(f"add_adapters: skills already have adapters: {known}")
@@ -288,7 +288,9 @@ class VoxelPolicy(nn.Module):
                              "targets": list(targets)})
         return new
 
-    def _check_routes(self, table: Mapping[str, Sequence[str]], others, op: str) -> None:
+    def _check_routes(self, table: Mapping[str, Sequence[str]], others, op: str, parts: str) -> None:
+        """Refuse instructions that route elsewhere already or belong to a skill of ``others``
+        (``parts``: what the new skills get, for the message)."""
         for skill, texts in table.items():
             if not texts:
                 raise ValueError(f"{op}: skill {skill!r} has no instructions to route by")
@@ -300,8 +302,7 @@ class VoxelPolicy(nn.Module):
                 shared = sorted(set(texts) & {str(t) for t in used})
                 if shared and str(other) != skill:
                     raise ValueError(f"{op}: instruction {shared[0]!r} of the new skill {skill!r} is also one of "
-                                     f"{other!r}'s: its {'adapters' if op == 'add_adapters' else 'head'} would take "
-                                     f"{other!r}'s samples over")
+                                     f"{other!r}'s: its {parts} would take {other!r}'s samples over")
 
     def own_growth(self, skills: Sequence[str], prompts: Sequence[str] = (), extensions: Sequence[int] = ()) -> None:
         """Make growth private to skills that have heads: their ``prompts`` and the extension

@@ -3,7 +3,7 @@ rank-r update of the encoder and decoder layers (:meth:`VoxelPolicy.add_adapters
 
 The family TAIL (task-specific adapters for imitation learning) belongs to: about 1 % of the
 parameters per task on a frozen base. Routing is by instruction as for skill heads
-(:func:`~imanip.continual.plugins.heads.skill_instructions`), and an adapter is read by its own
+(:func:`~imanip.continual.plugins.heads.routing_tables`), and an adapter is read by its own
 skill's rows only, so the old skills' outputs stay bit-identical in every stage while everything
 they read stays frozen; the update starts at zero, so growth changes no output either.
 """
@@ -15,7 +15,7 @@ from typing import ClassVar, Optional
 
 from ...models.policy import ADAPTER_TARGETS
 from .base import Plugin, StageContext
-from .heads import skill_instructions
+from .heads import routing_tables
 
 
 def adapter_targets(spec: str) -> tuple[str, ...]:
@@ -52,9 +52,7 @@ class SkillAdapters(Plugin):
         if ctx.stage.index == 0:
             return
         policy = ctx.module.policy
-        table = {s: skill_instructions(s, ctx.datasets.get(s)) for s in ctx.stage.new}
-        others = {s: skill_instructions(s, ctx.datasets.get(s)) for s in ctx.stage.learned
-                  if s not in table and s not in policy.adapter_skills}
+        table, others = routing_tables(ctx, policy.adapter_skills)
         new = policy.add_adapters(table, self.adapter_rank, self.adapter_alpha, adapter_targets(self.adapter_targets),
                                   others=others)
         ctx.log(f"adapters: rank {self.adapter_rank} on the {self.adapter_targets} for {list(table)} "

@@ -43,6 +43,16 @@ def skill_instructions(skill: str, dataset=None) -> list[str]:
     return sorted(texts)
 
 
+def routing_tables(ctx, routed) -> tuple[dict, dict]:
+    """``({new skill: its instructions}, {other learned skill without parts of its own: its
+    instructions})`` for a stage that gives its new skills parts of their own; ``routed``: the
+    skills that have such parts already (their instructions are taken)."""
+    table = {s: skill_instructions(s, ctx.datasets.get(s)) for s in ctx.stage.new}
+    others = {s: skill_instructions(s, ctx.datasets.get(s)) for s in ctx.stage.learned
+              if s not in table and s not in routed}
+    return table, others
+
+
 #: head_parts -> VoxelPolicy.add_heads's parts
 HEAD_PARTS = {"decoder": ("decoder",), "encoder+decoder": ("decoder", "encoder"),
               "language+decoder": ("decoder", "language"), "encoder+language+decoder": ("decoder", "encoder", "language"),
@@ -83,10 +93,8 @@ class SkillHeads(Plugin):
     def grow(self, ctx: StageContext) -> None:
         if ctx.stage.index == 0:
             return
-        table = {s: skill_instructions(s, ctx.datasets.get(s)) for s in ctx.stage.new}
         policy = ctx.module.policy
-        others = {s: skill_instructions(s, ctx.datasets.get(s)) for s in ctx.stage.learned
-                  if s not in table and s not in policy.heads}
+        table, others = routing_tables(ctx, policy.heads)
         policy.add_heads(table, HEAD_PARTS[self.head_parts], others=others)
         ctx.log(f"heads: copies of the {self.head_parts} for {list(table)} "
                 f"({sum(len(v) for v in table.values())} instructions)")
