@@ -164,14 +164,13 @@ def main(argv=None) -> int:
     from imanip.continual import ContinualLearner, LearnerConfig, Scenario
     from imanip.continual.methods import preset
     from imanip.continual.metrics import compute_metrics
-    from imanip.continual.probe import StageProbe
+    from imanip.continual.probe import StageProbe, probe_sets
     from imanip.evaluation import evaluate_skills
     from imanip.evaluation.cache import outputs_fingerprint
     from imanip.data.demo_cache import prepare_datasets
     from imanip.registry import skills as registered
     from imanip.training.checkpoint import load_policy, save_policy
     from imanip.training.trainer import TrainConfig
-    from learning import keyframe_observations
 
     def log(msg):
         print(f"[continual] {msg}", file=sys.stderr, flush=True)
@@ -213,12 +212,9 @@ def main(argv=None) -> int:
         raise SystemExit(f"continual.py: --new-variations-per-scene must be >= 1, got {args.new_variations_per_scene}")
     datasets.update(prepare_datasets(new, args.new_demos or args.demos, args.data_dir, workers=workers,
                                      variations_per_scene=args.new_variations_per_scene))
-    sets = {"train_keyframes": {s: keyframe_observations(d, args.eval_samples, args.seed) for s, d in datasets.items()}}
-    if args.heldout_demos:
-        held = prepare_datasets(order, args.heldout_demos, args.data_dir, seed=args.heldout_seed, workers=workers)
-        sets = dict(heldout_keyframes={s: keyframe_observations(d, args.eval_samples, args.seed)
-                                       for s, d in held.items()}, **sets)
-    sets = {name: {s: d for s, d in per.items() if d is not None} for name, per in sets.items()}
+    held = prepare_datasets(order, args.heldout_demos, args.data_dir, seed=args.heldout_seed, workers=workers) \
+        if args.heldout_demos else None
+    sets = probe_sets(datasets, held, args.eval_samples, args.seed)
 
     eval_at = tuple(sorted({int(s) for s in args.eval_at.split(",") if s.strip()}))
     probe = StageProbe(at=eval_at, log_every=args.log_every).watch(sets, emit=lambda row: print(json.dumps(row), flush=True))

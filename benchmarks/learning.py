@@ -55,6 +55,7 @@ import time
 from pathlib import Path
 
 from imanip.data.choices import VARIATION_ORDERS
+from imanip.evaluation.offline import keyframe_observations, subsample
 
 HEADS = ("loss_trans", "loss_rot", "loss_grip", "loss_collision", "loss_offset")
 
@@ -143,23 +144,6 @@ def load_sets(args):
         recorded = prepare_datasets(skills, args.heldout_demos, args.data_dir, seed=args.heldout_seed)
         held = [recorded[s] for s in skills]
     return train, held
-
-
-def subsample(ds, limit: int, seed: int):
-    """At most ``limit`` samples, a fixed random choice (offline evaluation cost)."""
-    import torch
-
-    if not limit or len(ds) <= limit:
-        return ds
-    return ds.take(torch.randperm(len(ds), generator=torch.Generator().manual_seed(seed))[:limit].sort().values)
-
-
-def keyframe_observations(ds, limit: int, seed: int):
-    """The dataset's keyframe observations (at most ``limit``, a fixed random choice); None
-    for datasets recorded before they were marked."""
-    if "is_keyframe_obs" not in ds.data.keys():
-        return None
-    return subsample(ds.take(ds.data["is_keyframe_obs"].reshape(-1).bool()), limit, seed)
 
 
 def match_over(module, sets) -> dict:

@@ -4,7 +4,10 @@
 """
 
 from imanip.experiment import EXPERIMENT_KEYS, run_experiment
-from imanip.experiment_config import STUDY_BUDGETS as BUDGETS
+from imanip.experiment_config import STUDY_BUDGETS, STUDY_FROM_SHARED_BASE
+
+#: cpu: from the shared base policy of the five base skills, 800 steps per stage, probed
+BUDGETS = dict(STUDY_BUDGETS, cpu=STUDY_FROM_SHARED_BASE)
 
 CONFIG = dict(EXPERIMENT_KEYS, scenario="B5-5N1", methods=["finetune", "tib", "imanip", "joint"])
 

@@ -8,7 +8,10 @@ Each keeps the same memory size (2 exemplars per keyframe index of each old skil
 from pathlib import Path
 
 from imanip.experiment import EXPERIMENT_KEYS, run_experiment
-from imanip.experiment_config import STUDY_BUDGETS as BUDGETS
+from imanip.experiment_config import STUDY_BUDGETS, STUDY_FROM_SHARED_BASE
+
+#: cpu: from the shared base policy of the five base skills, 800 steps per stage, probed
+BUDGETS = dict(STUDY_BUDGETS, cpu=STUDY_FROM_SHARED_BASE)
 
 CONFIG = dict(EXPERIMENT_KEYS, scenario="B5-1N1", methods=["imanip"],
               selectors=["herding", "hard", "episode", "random", "temporal"])

@@ -87,3 +87,25 @@ def test_policy_digest_tells_policies_apart():
     assert policy_digest(a) != policy_digest(b)
     c = make_policy("cpu", seed=1)
     assert policy_digest(a) != policy_digest(c)
+
+
+def test_the_study_recipes_train_as_the_published_one_step_runs():
+    """main_table, ablation and replay_methods at the cpu budget: from the shared base, with the
+    probe, and each stage trained as benchmarks/continual.py trains the B5-1N1 runs the study's
+    settings were chosen on (its defaults: 800 steps, batch 4, lr 1e-3, 200 warmup steps, cosine,
+    no augmentation)."""
+    import dataclasses
+
+    from imanip.experiment_config import SHARED_BASE, ExperimentConfig
+    from imanip.training.trainer import TrainConfig
+
+    script = dataclasses.asdict(TrainConfig(steps=800, batch_size=4, lr=1e-3, warmup_steps=200, schedule="cosine",
+                                            augment=False, colour_swap=0.0, seed=3))
+    for name in ("main_table", "ablation", "replay_methods"):
+        cfg = ExperimentConfig.from_dict(resolve_config(load_recipe(ROOT / "recipes" / f"{name}.py"), []))
+        assert cfg.base_policy == SHARED_BASE and (ROOT / SHARED_BASE).is_file() and cfg.base_steps == 0
+        assert cfg.probe_at == [0, 200, 400] and cfg.probe_heldout_demos == 5 and cfg.probe_heldout_seed == 5000
+        assert (cfg.demos, cfg.episodes, cfg.keyframe_share, cfg.arrival_radius) == (20, 25, 0.5, 0.03)
+        mine = dataclasses.asdict(cfg.train_config(3))
+        assert {k: v for k, v in mine.items() if k != "progress"} == \
+            {k: v for k, v in script.items() if k != "progress"}, name

@@ -34,6 +34,7 @@ SECTIONS: dict[str, dict[str, str]] = {
                               "adapter_alpha", "adapter_targets", "freeze", "contrast_weight",
                               "contrast_samples")},
     "eval": {k: k for k in ("episodes", "max_keyframes", "candidates", "videos", "eval_cache")},
+    "probe": {k: f"probe_{k}" for k in ("at", "heldout_demos", "heldout_seed", "samples", "log_every")},
     "run": {k: k for k in ("budget", "logger", "overwrite")},
 }
 

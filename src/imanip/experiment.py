@@ -19,6 +19,7 @@ from . import distributed as dist_utils
 from .continual import ContinualLearner, LearnerConfig, Scenario
 from .continual.methods import preset
 from .continual.plugins import PLUGINS
+from .continual.probe import JsonlSink, StageProbe, probe_sets, read_probe
 from .console import log
 from .data.demo_cache import prepare_datasets
 from .data.recovery import recovery_config
@@ -78,7 +79,11 @@ def finish_run(doc: dict, run_dir: Path) -> Path:
 
 #: experiment keys that do not change what a run computes: resuming may change them
 NOT_SETTINGS = frozenset({"methods", "seeds", "overwrite", "logger", "videos", "eval_cache", "data_dir",
-                          "stop_after_stage"})
+                          "stop_after_stage", "probe_at", "probe_heldout_demos", "probe_heldout_seed", "probe_samples",
+                          "probe_log_every"})
+
+#: the probe's reports inside a run folder
+PROBE_FILE = "probe.jsonl"
 
 
 def run_settings_of(cfg) -> dict:
@@ -139,6 +144,12 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
         datasets.update(prepare_datasets(scenario.skills[len(base):], cfg.new_demos or cfg.demos, cfg.data_dir,
                                          variations_per_scene=cfg.new_variations_per_scene or cfg.variations_per_scene,
                                          **shared))
+        heldout = {}
+        if cfg.probe_at and cfg.probe_heldout_demos:
+            heldout = prepare_datasets(scenario.skills, cfg.probe_heldout_demos, cfg.data_dir,
+                                       seed=cfg.probe_heldout_seed, variation_order=cfg.variation_order,
+                                       workers=shared["workers"])
+    sets = probe_sets(datasets, heldout, cfg.probe_samples, seed=0) if cfg.probe_at else None
     demo_seconds = round(time.perf_counter() - t_demos, 1)
     main = dist_utils.is_main()
     evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates,
@@ -165,10 +176,14 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                                  base_policy=cfg.base_policy, keyframe_share=cfg.keyframe_share,
                                  arrival_radius=cfg.arrival_radius, policy_overrides=dict(cfg.policy_overrides))
             log(f"{method.name} seed {seed} on {scenario.spec}: {list(scenario.skills)}")
+            observers = []
+            if sets is not None:
+                emit = JsonlSink(run_dir / PROBE_FILE, log=log) if main else (lambda row: None)
+                observers.append(StageProbe(at=tuple(cfg.probe_at), log_every=cfg.probe_log_every).watch(sets, emit))
             learner = ContinualLearner(
                 scenario, method, datasets, evaluate, run_dir,
                 lcfg, logger=make_logger(cfg.logger, run_dir, f"{method.name}_seed{seed}"), log=log,
-                settings=run_settings_of(cfg),
+                settings=run_settings_of(cfg), observers=observers,
             )
             t_run = time.perf_counter()
             doc = learner.run(resume=resume, stop_after_stage=stop_after_stage)
@@ -179,6 +194,8 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
             if main:
                 atomic_write_json(run_dir / "config.json", cfg.tree())
             doc["config"] = cfg.to_dict()
+            if (run_dir / PROBE_FILE).is_file():
+                doc["probe"] = read_probe(run_dir / PROBE_FILE)
             docs.append(doc)
             if not main:
                 continue

@@ -126,6 +126,18 @@ class ExperimentConfig:
     #: where closed-loop results are kept across processes and methods (imanip.evaluation.cache):
     #: "" -> OUT/eval_cache, "none" -> in each process only, else that folder (runs may share one)
     eval_cache: str = ""
+    #: the stage probe (imanip.continual.probe): the offline match of every skill learned so
+    #: far at these steps of each stage (and at its end), on the training demos' keyframe
+    #: observations and on ``probe_heldout_demos`` demos per skill from unseen seeds
+    #: (``probe_heldout_seed`` on); rows in RUN/probe.jsonl and results.json's "probe".
+    #: Empty: no probe. It measures and changes nothing, so it may differ on --resume.
+    probe_at: list[int] = field(default_factory=list)
+    probe_heldout_demos: int = 0
+    probe_heldout_seed: int = 5000
+    #: at most this many keyframe observations per skill and set (0: all)
+    probe_samples: int = 0
+    #: training steps per curve row (loss terms, gradient norm, replay share)
+    probe_log_every: int = 50
     #: end every run once this stage is trained, evaluated and saved (a piece of a study;
     #: --resume continues it); None: run every stage
     stop_after_stage: Optional[int] = None
@@ -198,6 +210,17 @@ class ExperimentConfig:
             value = getattr(self, key)
             if value is not None and not (_finite(value) and value >= low):
                 raise ValueError(f"{key} must be >= {low} (or none: the method's own), got {_shown(value)}")
+        if any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in self.probe_at):
+            raise ValueError(f"probe_at must list training steps >= 0, got {self.probe_at}")
+        self.probe_at = sorted(set(self.probe_at))
+        for key, low in (("probe_heldout_demos", 0), ("probe_heldout_seed", 0), ("probe_samples", 0),
+                         ("probe_log_every", 1)):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{key} must be an int >= {low}, got {value!r}")
+        if self.probe_heldout_demos and not self.probe_at:
+            raise ValueError("probe_heldout_demos is set but probe_at is empty: name the steps the probe "
+                             "matches at (probe_at=0,200,400; the stage's end is always one)")
         if self.arrival_radius is not None and not (_finite(self.arrival_radius) and self.arrival_radius > 0):
             raise ValueError(f"arrival_radius must be > 0 metres (or unset), got {_shown(self.arrival_radius)}")
         for key in ("distill_weight", "contrast_weight"):
@@ -330,7 +353,7 @@ def coerce(key: str, text: str, default):
             return float(text)
         if isinstance(default, (list, tuple)):
             items = [t.strip() for t in text.split(",") if t.strip()]
-            if (default and isinstance(default[0], int)) or key == "seeds":
+            if (default and isinstance(default[0], int)) or key == "seeds" or typing.get_args(kind) == (int,):
                 return [int(t) for t in items]
             return items
         return text
@@ -361,6 +384,17 @@ STUDY_BUDGETS = {
     "paper": dict(demos=20, base_steps=100_000, steps=100_000, batch_size=1, lr=0.002, episodes=25, policy="paper",
                   **KEYFRAME_SAMPLING),
 }
+
+#: The paper's studies (main table, ablation, replay) at the cpu budget: every method starts
+#: from the shared base policy of the paper's five base skills (trained once, its command and
+#: checksum in docs/results/base5.json), so the base stage trains nothing and its closed loop is
+#: simulated once for all methods. 800 steps per incremental stage: on B5-1N1 the new skill's
+#: held-out match stops rising by 400 steps under finetune and still rises to 800 under the
+#: skill heads (docs/results.md, "The main table"). The stage probe runs throughout (the
+#: training and held-out keyframe match of every skill at 0, 200, 400 and 800 steps).
+SHARED_BASE = "docs/results/policies/base5.pt"
+STUDY_FROM_SHARED_BASE = dict(STUDY_BUDGETS["cpu"], base_policy=SHARED_BASE, base_steps=0, steps=800,
+                              probe_at=[0, 200, 400], probe_heldout_demos=5)
 
 #: every key an experiment understands, with its default (recipes add their own on top)
 EXPERIMENT_KEYS = ExperimentConfig().to_dict()

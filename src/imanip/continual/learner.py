@@ -36,7 +36,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Mapping, Optional
+from typing import Callable, Mapping, Optional, Sequence
 
 import torch
 
@@ -116,10 +116,14 @@ class ContinualLearner:
     :mod:`imanip.continual.plugins.base` for the hooks and their order)."""
 
     def __init__(self, scenario: Scenario, method: Method, datasets: Mapping, evaluate: Evaluator,
-                 out: str | Path, config: LearnerConfig = LearnerConfig(), logger=None, log: Callable = print,
-                 settings: Optional[Mapping] = None):
+                 out: str | Path, config: Optional[LearnerConfig] = None, logger=None, log: Callable = print,
+                 settings: Optional[Mapping] = None, observers: Sequence = ()):
         """``settings``: what else decides the run's outcome (demos, episodes, ...), stored with
-        the skill order and ``config``; resuming under other settings is refused."""
+        the skill order and ``config``; resuming under other settings is refused.
+        ``observers``: plugins that measure and change nothing (a
+        :class:`~imanip.continual.probe.StageProbe`): they run after the method's plugins
+        and are not part of the method, so a run resumes with or without them."""
+        config = LearnerConfig() if config is None else config
         missing = [s for s in scenario.skills if s not in datasets]
         if missing:
             raise ValueError(f"ContinualLearner: no dataset for skills {missing}")
@@ -133,6 +137,7 @@ class ContinualLearner:
         self.log = log
         self.skill_ids = {s: i for i, s in enumerate(scenario.skills)}
         self.settings = run_settings(scenario.skills, config, settings)
+        self.observers = list(observers)
 
     # -- pieces ---------------------------------------------------------------------------
     def _new_policy(self):
@@ -245,7 +250,7 @@ class ContinualLearner:
 
     def _run(self, resume: bool, stop_in_stage: Optional[tuple[int, int]]) -> dict:
         # The method's plugins are copied: their state belongs to this run.
-        self.plugins = [copy.deepcopy(p) for p in self.method.plugins]
+        self.plugins = [copy.deepcopy(p) for p in self.method.plugins] + self.observers
         for p in self.plugins:
             p.start(self.config)
         run_file = self.out / "run.pt"

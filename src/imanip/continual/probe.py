@@ -27,8 +27,10 @@ exactly as an unprobed one.
 from __future__ import annotations
 
 import contextlib
+import json
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, ClassVar, Mapping, Optional
 
 import torch
@@ -207,8 +209,84 @@ class StageProbe(Plugin):
         self.emit({"eval": row})
 
 
+def probe_sets(datasets: Mapping, heldout: Optional[Mapping] = None, samples: int = 0, seed: int = 0) -> dict:
+    """The probe's sample sets: ``train_keyframes`` (the training demos' keyframe
+    observations) and, given held-out demos, ``heldout_keyframes``; at most ``samples`` per
+    skill and set (0: all). Skills whose datasets predate keyframe marks are left out."""
+    from ..evaluation.offline import keyframe_observations
+
+    def sets(per_skill):
+        picked = {s: keyframe_observations(d, samples, seed) for s, d in per_skill.items()}
+        return {s: d for s, d in picked.items() if d is not None}
+
+    out = {"train_keyframes": sets(datasets)}
+    if heldout:
+        out = {"heldout_keyframes": sets(heldout), **out}
+    return out
+
+
+class JsonlSink:
+    """A probe's ``emit``: each report appended to ``path`` as one JSON line (a resumed run
+    appends to the same file), and an evaluation summarised through ``log``."""
+
+    def __init__(self, path: str | Path, log: Optional[Callable[[str], None]] = None):
+        self.path = Path(path)
+        self.log = log
+
+        self._checked = False
+
+    def _drop_cut_line(self) -> None:
+        """A report cut off by a crash would run into the resumed run's first one."""
+        text = self.path.read_bytes() if self.path.is_file() else b""
+        if text and not text.endswith(b"\n"):
+            self.path.write_bytes(text[: text.rfind(b"\n") + 1])
+
+    def __call__(self, row: dict) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not self._checked:
+            self._drop_cut_line()
+            self._checked = True
+        with self.path.open("a") as fh:
+            fh.write(json.dumps(row) + "\n")
+        if self.log is not None and "eval" in row:
+            ev = row["eval"]
+            parts = []
+            for name, per_skill in ev.items():
+                if isinstance(per_skill, dict) and name.endswith("keyframes"):
+                    parts.append(f"{name} " + ", ".join(f"{s} {m['all']:.2f}" for s, m in per_skill.items()))
+            self.log(f"probe stage {ev['stage']} step {ev['step']}: " + "; ".join(parts))
+
+
+def read_probe(path: str | Path) -> dict:
+    """``{"curve": [...], "evals": [...]}`` from a probe's JSON lines, one row per (stage,
+    step): a run resumed inside a stage reports its steps again, and the first report (made
+    before the interruption, by the same deterministic training) is kept."""
+    out: dict = {"curve": [], "evals": []}
+    seen = set()
+    path = Path(path)
+    if not path.is_file():
+        return out
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            raise ValueError(f"{path}: line {n} is not JSON (a report cut off by a crash? delete the line)") from None
+        kind = "curve" if "curve" in row else "eval" if "eval" in row else None
+        if kind is None:
+            raise ValueError(f"{path}: line {n} is neither a curve nor an eval report (keys {sorted(row)})")
+        body = row[kind]
+        key = (kind, body.get("stage"), body.get("step"))
+        if key in seen:
+            continue
+        seen.add(key)
+        out["curve" if kind == "curve" else "evals"].append(body)
+    return out
+
+
 def _rounded(match: dict) -> dict:
     return {k: (round(float(match[k]), 4) if isinstance(match[k], float) else match[k]) for k in MATCH_KEYS if k in match}
 
 
-__all__ = ["StageProbe", "CountingSource", "parameter_parts", "relative_drift"]
+__all__ = ["StageProbe", "CountingSource", "JsonlSink", "parameter_parts", "probe_sets", "read_probe", "relative_drift"]

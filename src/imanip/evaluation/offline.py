@@ -20,6 +20,22 @@ from ..observation import TCP_SLICE
 HEADS = ("trans", "rot", "grip", "collision", "all")
 
 
+def subsample(ds, limit: int, seed: int):
+    """At most ``limit`` samples of ``ds``, a fixed random choice kept in order (0: all)."""
+    if not limit or len(ds) <= limit:
+        return ds
+    return ds.take(torch.randperm(len(ds), generator=torch.Generator().manual_seed(seed))[:limit].sort().values)
+
+
+def keyframe_observations(ds, limit: int = 0, seed: int = 0):
+    """The dataset's keyframe observations (at most ``limit``, a fixed random choice): the
+    samples whose action a closed-loop episode asks for first. None for datasets recorded
+    before they were marked."""
+    if "is_keyframe_obs" not in ds.data.keys():
+        return None
+    return subsample(ds.take(ds.data["is_keyframe_obs"].reshape(-1).bool()), limit, seed)
+
+
 @torch.no_grad()
 def action_match(module, dataset, batch: int = 8) -> dict:
     """Per head, the fraction of the dataset's samples the greedy action gets right:
