@@ -218,9 +218,6 @@ def main(argv=None) -> int:
 
     eval_at = tuple(sorted({int(s) for s in args.eval_at.split(",") if s.strip()}))
     probe = StageProbe(at=eval_at, log_every=args.log_every).watch(sets, emit=lambda row: print(json.dumps(row), flush=True))
-    from imanip.continual.methods import Method
-
-    probed = Method(method.name, method.plugins + (probe,))
     closed, base_prints = {}, {}
 
     def evaluate(module, skills, stage=None):
@@ -255,11 +252,11 @@ def main(argv=None) -> int:
                           train_samples={s: len(d) for s, d in datasets.items()},
                           probe_samples={n: {s: len(d) for s, d in per.items()} for n, per in sets.items()},
                           hardware=hardware())), flush=True)
-    learner = ContinualLearner(scenario, probed, datasets, evaluate, run_dir, lcfg, log=log)
+    learner = ContinualLearner(scenario, method, datasets, evaluate, run_dir, lcfg, log=log, observers=[probe])
     doc = learner.run(resume=args.resume)
     if args.save:
         save_policy(learner.module, args.save, skills=order, bounds=list(datasets[order[0]].meta["bounds"]))
-    probe_rows = next(p for p in learner.plugins if isinstance(p, StageProbe)).rows
+    probe_rows = probe.rows
     stages = doc["stages"]
     summary = dict(
         scenario=scenario.spec, method=method.spec(), base=str(base), old=old, new=new,

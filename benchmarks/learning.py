@@ -47,6 +47,7 @@ the better arm).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -56,6 +57,7 @@ from pathlib import Path
 
 from imanip.data.choices import VARIATION_ORDERS
 from imanip.evaluation.offline import keyframe_observations, subsample
+from imanip.training.callbacks import TrainerCallback
 
 HEADS = ("loss_trans", "loss_rot", "loss_grip", "loss_collision", "loss_offset")
 
@@ -175,6 +177,89 @@ def instruction_over(module, sets) -> dict:
                 per_skill=per)
 
 
+class Watch(TrainerCallback):
+    """The run's curve (loss terms per window) and its offline evaluations at ``eval_at``, kept in
+    the trainer's checkpoint; ``train_s`` counts the training steps' time, not the evaluations'."""
+
+    state_key = "learning"
+
+    def __init__(self, module, args, train_sets, held_sets, eval_at):
+        self.module, self.args, self.eval_at = module, args, eval_at
+        limit, seed = args.eval_samples, args.seed
+        self.sets = dict(train=[subsample(d, limit, seed) for d in train_sets],
+                         heldout=[subsample(d, limit, seed) for d in held_sets],
+                         train_keyframes=[k for k in (keyframe_observations(d, limit, seed) for d in train_sets) if k],
+                         heldout_keyframes=[k for k in (keyframe_observations(d, limit, seed) for d in held_sets) if k])
+        self.curve, self.evals, self.window, self.train_s = [], [], [], 0.0
+        self.trainer, self.keep_raw, self.raw = None, False, None
+
+    def state_dict(self) -> dict:
+        return dict(curve=self.curve, evals=self.evals)
+
+    def load_state_dict(self, state) -> None:
+        state = state or {}
+        self.curve, self.evals = list(state.get("curve", [])), list(state.get("evals", []))
+        self.train_s = self.curve[-1]["train_s"] if self.curve else 0.0
+
+    def begin(self) -> None:
+        self.t0 = time.perf_counter()
+
+    def after_step(self, trainer, step: int, scalars: dict) -> None:
+        self.train_s += time.perf_counter() - self.t0
+        self.window.append(scalars)
+        if step % self.args.log_every == 0 or step == trainer.config.steps:
+            row = dict(step=step, train_s=round(self.train_s, 1))
+            for key in ("loss",) + HEADS + ("loss_contrast", "contrast_p", "grad_norm"):
+                values = [w[key] for w in self.window if key in w]
+                if values:
+                    row[key] = round(sum(values) / len(values), 4)
+            row["grad_norm_max"] = round(max((w.get("grad_norm", 0.0) for w in self.window), default=0.0), 3)
+            self.curve.append(row)
+            self.window = []
+            print(json.dumps({"curve": row}), flush=True)
+        if step in self.eval_at and step not in {e["step"] for e in self.evals}:
+            self.evaluate(step)
+            self.module.train()
+        if self.keep_raw and step == trainer.config.steps:
+            self.raw = {n: p.detach().clone() for n, p in self.module.named_parameters()}
+        self.t0 = time.perf_counter()
+
+    def evaluate(self, step: int) -> None:
+        module, sets, trainer = self.module, self.sets, self.trainer
+        with trainer.averaged():  # with --ema the averaged weights, else the raw ones
+            row = dict(step=step, train_s=round(self.train_s, 1), train=match_over(module, sets["train"]))
+            for name in ("train_keyframes", "heldout", "heldout_keyframes"):
+                if sets[name]:
+                    row[name] = match_over(module, sets[name])
+            if sets["train_keyframes"]:
+                row["instruction"] = dict(train=instruction_over(module, sets["train_keyframes"]))
+                if sets["heldout_keyframes"]:
+                    row["instruction"]["heldout"] = instruction_over(module, sets["heldout_keyframes"])
+        if trainer.average is not None and sets["heldout_keyframes"]:
+            # the raw weights beside the average, on the numbers that decide
+            row["raw"] = dict(heldout_keyframes=match_over(module, sets["heldout_keyframes"]),
+                              instruction=dict(heldout=instruction_over(module, sets["heldout_keyframes"])))
+        self.evals.append(row)
+        print(json.dumps({"eval": row}), flush=True)
+
+    @contextlib.contextmanager
+    def raw_weights(self):
+        """The module with the weights the last step left, before the average replaced them."""
+        import torch
+
+        params = dict(self.module.named_parameters())
+        kept = {n: p.detach().clone() for n, p in params.items()}
+        with torch.no_grad():
+            for n, value in self.raw.items():
+                params[n].copy_(value)
+        try:
+            yield
+        finally:
+            with torch.no_grad():
+                for n, value in kept.items():
+                    params[n].copy_(value)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--skills", default="", help="comma-separated skills (recorded into --data-dir once)")
@@ -268,7 +353,8 @@ def main(argv=None) -> int:
             steps=args.steps, batch_size=args.batch_size, lr=args.lr, weight_decay=args.weight_decay,
             optimizer=args.optimizer, warmup_steps=args.warmup, schedule=args.schedule, grad_clip=args.grad_clip or None,
             augment=not args.no_augment, max_yaw_deg=args.max_yaw_deg, translation_fraction=args.translation_fraction,
-            seed=args.seed, progress=False, checkpoint_every=0, ema_decay=args.ema,
+            seed=args.seed, progress=False, checkpoint_every=args.checkpoint_every if args.checkpoint else 0,
+            ema_decay=args.ema,
             mirror=args.mirror, colour_swap=args.colour_swap, trans_sigma=args.trans_sigma, rot_sigma=args.rot_sigma, **train_options,
         )
         from imanip.models.factory import SIZES
@@ -282,7 +368,6 @@ def main(argv=None) -> int:
         raise SystemExit(f"learning.py: {exc}") from None
     bounds = train_sets[0].meta["bounds"]
     module = make_policy(args.config, bounds, args.seed, datasets=train_sets, **overrides)
-    curve, evals = [], []
     extra = []
     if args.instruction_contrast:
         from imanip.objectives.instruction_contrast import InstructionContrastLoss, dataset_alternatives
@@ -293,87 +378,37 @@ def main(argv=None) -> int:
                 samples=args.contrast_samples or None, seed=args.seed + 4))
         except ValueError as err:
             raise SystemExit(f"learning.py: --instruction-contrast: {err}") from None
+    eval_at = sorted({int(s) for s in args.eval_at.split(",") if s.strip()} | {args.steps})
+    watch = Watch(module, args, train_sets, held_sets, eval_at)
     trainer = build_stage(
         module, train_sets, cfg, balance=args.balance, keyframe_share=args.keyframe_share,
         arrival_radius=args.arrival_radius, extra_losses=lambda: extra,
-        checkpoint=args.checkpoint or None, extra_state=lambda: dict(curve=curve, evals=evals),
+        checkpoint=args.checkpoint or None, callbacks=[watch],
     )
-    train_s = 0.0
+    watch.trainer = trainer
     if args.checkpoint and Path(args.checkpoint).is_file():
         if not args.resume:
             raise SystemExit(f"learning.py: {args.checkpoint} exists: pass --resume to continue it")
-        from imanip.files import load_tensors
-
-        state = load_tensors(args.checkpoint, "training checkpoint")
-        trainer.load_state_dict(state)
-        curve[:] = state.get("extra", {}).get("curve", [])
-        evals[:] = state.get("extra", {}).get("evals", [])
-        train_s = curve[-1]["train_s"] if curve else 0.0
+        trainer.try_resume()
         print(json.dumps({"resumed_at": trainer.step}), flush=True)
-
-    eval_train = [subsample(d, args.eval_samples, args.seed) for d in train_sets]
-    eval_held = [subsample(d, args.eval_samples, args.seed) for d in held_sets]
-    key_train = [k for k in (keyframe_observations(d, args.eval_samples, args.seed) for d in train_sets) if k]
-    key_held = [k for k in (keyframe_observations(d, args.eval_samples, args.seed) for d in held_sets) if k]
-    eval_at = sorted({int(s) for s in args.eval_at.split(",") if s.strip()} | {args.steps})
-    done_evals = {e["step"] for e in evals}
     print(json.dumps(dict(
         skills=[d.skill for d in train_sets], train_samples=sum(len(d) for d in train_sets),
         heldout_samples=sum(len(d) for d in held_sets), params=sum(p.numel() for p in module.parameters()),
         threads=torch.get_num_threads(), config=dataclasses.asdict(module.policy.config), train=dataclasses.asdict(cfg),
     )), flush=True)
-
-    def evaluate(step):
-        with trainer.averaged():  # with --ema the averaged weights, else the raw ones
-            row = dict(step=step, train_s=round(train_s, 1), train=match_over(module, eval_train))
-            if key_train:
-                row["train_keyframes"] = match_over(module, key_train)
-            if eval_held:
-                row["heldout"] = match_over(module, eval_held)
-            if key_held:
-                row["heldout_keyframes"] = match_over(module, key_held)
-            if key_train:
-                row["instruction"] = dict(train=instruction_over(module, key_train))
-                if key_held:
-                    row["instruction"]["heldout"] = instruction_over(module, key_held)
-        if trainer.average is not None and key_held:
-            # the raw weights beside the average, on the numbers that decide
-            row["raw"] = dict(heldout_keyframes=match_over(module, key_held),
-                              instruction=dict(heldout=instruction_over(module, key_held)))
-        evals.append(row)
-        print(json.dumps({"eval": row}), flush=True)
-
-    window: list = []
-    module.train()
-    while trainer.step < cfg.steps:
-        if args.stop_at and trainer.step >= args.stop_at:
-            if args.checkpoint:
-                trainer.save()
-            print(json.dumps({"stopped_at": trainer.step, "evals": evals}), flush=True)
-            return 0
-        t0 = time.perf_counter()
-        scalars = trainer.train_step()
-        train_s += time.perf_counter() - t0
-        trainer.step += 1
-        trainer.history.append(scalars["loss"])
-        window.append(scalars)
-        if trainer.step % args.log_every == 0 or trainer.step == cfg.steps:
-            row = dict(step=trainer.step, train_s=round(train_s, 1))
-            for key in ("loss",) + HEADS + ("loss_contrast", "contrast_p", "grad_norm"):
-                values = [w[key] for w in window if key in w]
-                if values:
-                    row[key] = round(sum(values) / len(values), 4)
-            row["grad_norm_max"] = round(max((w.get("grad_norm", 0.0) for w in window), default=0.0), 3)
-            curve.append(row)
-            window = []
-            print(json.dumps({"curve": row}), flush=True)
-        if trainer.step in eval_at and trainer.step not in done_evals:
-            evaluate(trainer.step)
-            module.train()
-        if args.checkpoint and (trainer.step % args.checkpoint_every == 0 or trainer.step == cfg.steps):
+    if args.stop_at and trainer.step >= args.stop_at:
+        print(json.dumps({"stopped_at": trainer.step, "evals": watch.evals}), flush=True)
+        return 0
+    watch.begin()
+    # the average replaces the weights at the stage's end: the raw ones are kept for --raw-episodes
+    watch.keep_raw = bool(args.raw_episodes)
+    trainer.fit(resume=False, stop_after=(args.stop_at - trainer.step) if args.stop_at else None)
+    if trainer.step < cfg.steps:  # --stop-at
+        if args.checkpoint:
             trainer.save()
-    if cfg.steps not in {e["step"] for e in evals}:
-        evaluate(cfg.steps)
+        print(json.dumps({"stopped_at": trainer.step, "evals": watch.evals}), flush=True)
+        return 0
+    curve, evals, train_s = watch.curve, watch.evals, watch.train_s
     skills = [d.skill for d in train_sets]
     summary = {k: v for k, v in evals[-1].items() if k not in ("step", "train_s")}
 
@@ -390,11 +425,10 @@ def main(argv=None) -> int:
              for s, r in results.items()}, seconds=seconds)
         return {s: r["success"] for s, r in results.items()}, detail
 
-    if trainer.average is not None:
-        if args.raw_episodes:
-            raw = summary.setdefault("raw", {})
+    if trainer.average is not None and args.raw_episodes:
+        raw = summary.setdefault("raw", {})
+        with watch.raw_weights():
             raw["closed_loop"], raw["closed_loop_detail"] = closed_loop(args.raw_episodes)
-        trainer.finish()  # the module takes the average (and the checkpoint says so)
     if args.save:
         from imanip.files import sha256
 

@@ -30,7 +30,7 @@ an uninterrupted one.
 
 from __future__ import annotations
 
-import copy
+import contextlib
 import json
 import shutil
 import time
@@ -49,7 +49,8 @@ from ..training.stage import build_stage
 from ..training.trainer import TrainConfig, seed_everything
 from .methods import Method
 from .metrics import compute_metrics
-from .plugins import PluginStepHooks, StageContext
+from .plugins import PluginCallbacks, StageContext
+from .probe import StageProbe
 from .scenario import Scenario
 from ..evaluation.evaluator import Evaluator, as_evaluator
 from .settings import run_settings, settings_diff
@@ -210,7 +211,10 @@ class ContinualLearner:
             raise DataFileError(f"{run_file}: not a run checkpoint of this version (needs {list(needed)}, has {have}); "
                                 "start the run in a new folder")
         spec = self.method.spec()
-        if state["scenario"] != self.scenario.spec or state["method"] != spec:
+        # runs written when the probe travelled among the method's plugins resume without it
+        stored = dict(state["method"], plugins=[p for p in state["method"].get("plugins", [])
+                                                if p.get("kind") != StageProbe.kind])
+        if state["scenario"] != self.scenario.spec or stored != spec:
             raise ValueError(
                 f"{run_file}: holds {state['method']['name']} {state['method'].get('plugins')} on {state['scenario']}, "
                 f"not {spec['name']} {spec['plugins']} on {self.scenario.spec}"
@@ -249,8 +253,9 @@ class ContinualLearner:
             return self._run(resume, stop_in_stage)
 
     def _run(self, resume: bool, stop_in_stage: Optional[tuple[int, int]]) -> dict:
-        # The method's plugins are copied: their state belongs to this run.
-        self.plugins = [copy.deepcopy(p) for p in self.method.plugins] + self.observers
+        # A plugin's state lives in what start() creates, so the method's own plugin objects
+        # run (another run's start() resets them); the observers follow the method's plugins.
+        self.plugins = list(self.method.plugins) + self.observers
         for p in self.plugins:
             p.start(self.config)
         run_file = self.out / "run.pt"
@@ -280,13 +285,8 @@ class ContinualLearner:
                 skills = tuple(p.training_skills(ctx, skills))
             ctx.skills = skills
             stage_dir = self.out / f"stage_{stage.index}"
-            stepped = [p for p in self.plugins if p.overrides("after_step")]
+            callbacks = PluginCallbacks(self.plugins, ctx)
 
-            def on_step(step, scalars, ctx=ctx, stepped=stepped):
-                for p in stepped:
-                    p.after_step(ctx, step, scalars)
-
-            hooks = PluginStepHooks(self.plugins, ctx)
             def wrap_source(source, ctx=ctx):
                 for p in self.plugins:
                     source = p.batch_source(ctx, source)
@@ -297,15 +297,14 @@ class ContinualLearner:
                 keyframe_share=self.config.keyframe_share, arrival_radius=self.config.arrival_radius,
                 wrap_source=wrap_source, extra_losses=lambda ctx=ctx: [loss for p in self.plugins for loss in p.losses(ctx)],
                 checkpoint=stage_dir / "trainer.pt", logger=self.logger, tag=f"stage{stage.index}",
-                on_step=on_step if stepped else None, step_hooks=hooks if hooks else None)
-            # what the stage will end on (the weights' average under train.ema_decay), for
-            # plugins that measure the model mid-stage
-            ctx.shared["averaged"] = trainer.averaged
+                callbacks=[callbacks] if callbacks else [])
+            # what the stage will end on, for plugins that measure the model mid-stage
+            ctx.averaged = trainer.averaged
             trainable, total = count_parameters(module)
             self.log(f"stage {stage.index}: new {list(stage.new)}, {trainable}/{total} trainable parameters")
             stop = stop_in_stage[1] if stop_in_stage and stop_in_stage[0] == stage.index else None
             result = trainer.fit(resume=True, stop_after=stop)
-            ctx.shared.pop("averaged", None)  # the trainer (its optimiser, its average) is done
+            ctx.averaged = contextlib.nullcontext  # the trainer (its optimiser, its average) is done
             if stop is not None and result.steps < cfg.steps:
                 return dict(stopped_at=(stage.index, result.steps))
             self._hook("after_training", ctx)

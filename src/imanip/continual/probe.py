@@ -26,7 +26,6 @@ exactly as an unprobed one.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import time
 from dataclasses import dataclass
@@ -39,16 +38,6 @@ from ..evaluation.offline import action_match
 from .plugins.base import Plugin, StageContext
 
 MATCH_KEYS = ("trans", "rot", "grip", "collision", "all", "position_error_m", "stays", "samples")
-
-
-class _Shared:
-    """Held by reference when the learner copies its plugins (datasets are not copied)."""
-
-    def __init__(self, value):
-        self.value = value
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 def parameter_parts(policy) -> dict[str, list]:
@@ -130,15 +119,15 @@ class StageProbe(Plugin):
             raise ValueError(f"probe: steps in 'at' must be >= 0, got {list(self.at)}")
         if self.log_every < 1:
             raise ValueError(f"probe: log_every must be >= 1, got {self.log_every}")
-        self._sets = _Shared({})
-        self._emit = _Shared(print)
+        self._sets: dict = {}
+        self._emit: Callable[[dict], None] = print
 
     def watch(self, sets: Mapping[str, Mapping], emit: Optional[Callable[[dict], None]] = None) -> "StageProbe":
         """Set the sample sets ``{name: {skill: dataset}}`` matched at each evaluation and
         where reports go (default: ``print``); returns the probe."""
-        self._sets = _Shared({name: dict(per_skill) for name, per_skill in sets.items()})
+        self._sets = {name: dict(per_skill) for name, per_skill in sets.items()}
         if emit is not None:
-            self._emit = _Shared(emit)
+            self._emit = emit
         return self
 
     def start(self, config) -> None:
@@ -146,7 +135,7 @@ class StageProbe(Plugin):
 
     def emit(self, row: dict) -> None:
         self.rows.append(row)
-        self._emit.value(row)
+        self._emit(row)
 
     # -- hooks ----------------------------------------------------------------------------
     def before_stage(self, ctx: StageContext) -> None:
@@ -197,8 +186,8 @@ class StageProbe(Plugin):
         learned = list(ctx.stage.learned)
         row = dict(stage=ctx.stage.index, step=step, train_s=round(self._train_seconds(), 1))
         # under train.ema_decay the stage ends on the average: that is what is measured
-        with ctx.shared.get("averaged", contextlib.nullcontext)():
-            for name, per_skill in self._sets.value.items():
+        with ctx.averaged():
+            for name, per_skill in self._sets.items():
                 row[name] = {s: _rounded(action_match(module, per_skill[s], batch=self.batch))
                              for s in learned if s in per_skill}
             policy = module.policy

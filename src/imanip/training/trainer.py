@@ -22,7 +22,7 @@ import random
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Optional, Protocol, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 import torch
@@ -32,6 +32,7 @@ from ..observation import TCP_SLICE
 from ..data.batches import BatchSource, to_policy_batch
 from ..files import DataFileError, load_tensors, save_described
 from .averaging import WeightAverage
+from .callbacks import CallbackList, TrainerCallback
 from .checkpoint import policy_state
 from ..transforms import check_transforms, transforms_for
 from ..objectives.soft_targets import check_sigma
@@ -123,16 +124,6 @@ class TrainResult:
     steps_run: int = 0
 
 
-class StepHooks(Protocol):
-    """What :class:`StageTrainer` calls inside each training step (see its ``step_hooks``)."""
-
-    def before_backward(self, step: int) -> None: ...
-
-    def after_backward(self, step: int) -> None: ...
-
-    def after_update(self, step: int) -> None: ...
-
-
 def steps_to_plateau(history: Sequence[float], window: int = 50, tolerance: float = 0.05) -> int:
     """The first step whose running mean loss is within ``tolerance`` of the last window's mean."""
     h = np.asarray(history, dtype=np.float64)
@@ -196,14 +187,9 @@ class StageTrainer:
             ``reseed`` for distributed runs).
         checkpoint: where to write the resumable state (None: no checkpoints).
         logger: a TorchRL logger (``log_scalar(name, value, step)``), optional.
-        on_step: called after every step of ``fit`` with the step count and the step's
-            scalars (losses, ``grad_norm``): measurements during a stage; it must leave the
-            module's weights and the random streams as it found them, or resuming changes.
-        step_hooks: a :class:`StepHooks` whose methods run inside every step (1-based step
-            count): ``before_backward`` (``.grad`` is free; zeroed after it),
-            ``after_backward`` (the step's gradients, before clipping and the update) and
-            ``after_update``. A hook that draws random numbers must draw them from a stream
-            it saves, or a resumed stage differs from an uninterrupted one.
+        callbacks: :class:`~imanip.training.callbacks.TrainerCallback` objects called inside
+            every step (before and after backward, after the update, after the step; see
+            :mod:`imanip.training.callbacks`), their state kept in the checkpoint.
         transforms: the :class:`~imanip.transforms.BatchTransform` list applied to every
             batch in order (None: what ``config`` asks for, :func:`~imanip.transforms.transforms_for`);
             their streams are checkpointed under their ``state_key``.
@@ -211,19 +197,15 @@ class StageTrainer:
 
     def __init__(self, module, losses: Sequence, sampler, config: TrainConfig,
                  checkpoint: Optional[str | Path] = None, logger=None, tag: str = "train",
-                 extra_state: Optional[Callable[[], dict]] = None,
-                 on_step: Optional[Callable[[int, dict], None]] = None,
-                 step_hooks: Optional["StepHooks"] = None, transforms: Optional[Sequence] = None):
+                 callbacks: Sequence[TrainerCallback] = (), transforms: Optional[Sequence] = None):
         self.module = module
-        self.step_hooks = step_hooks
+        self.callbacks = CallbackList(callbacks)
         self.losses = list(losses)
         self.sampler = sampler
         self.config = config
         self.checkpoint = Path(checkpoint) if checkpoint else None
         self.logger = logger
         self.tag = tag
-        self.extra_state = extra_state
-        self.on_step = on_step
         cfg = module.policy.config
         self.bounds = cfg.scene_bounds
         self.voxel_size = cfg.voxel_size
@@ -335,8 +317,8 @@ class StageTrainer:
             state["ranks"] = dist_utils.gather_objects(self._rank_state())
         if self.average is not None:
             state["average"] = self.average.state_dict()
-        if self.extra_state is not None:
-            state["extra"] = self.extra_state()
+        if self.callbacks:
+            state["callbacks"] = self.callbacks.state_dict()
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -364,6 +346,7 @@ class StageTrainer:
         for i, loss in enumerate(self.losses):
             if f"loss_{i}" in own and hasattr(loss, "load_trainer_state"):
                 loss.load_trainer_state(own[f"loss_{i}"])
+        self.callbacks.load_state_dict(state.get("callbacks") or {}, legacy=state.get("extra"))
 
     def averaged(self):
         """A context in which the module holds the averaged weights (the raw ones without
@@ -409,19 +392,16 @@ class StageTrainer:
             for key, value in out.items():
                 terms[key] = value
         total = sum(v for k, v in terms.items() if k.startswith("loss_"))
-        hooks, step = self.step_hooks, self.step + 1
-        if hooks is not None:
-            hooks.before_backward(step)
+        calls, step = self.callbacks, self.step + 1
+        calls.call("before_backward", self, step)
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
-        if hooks is not None:
-            hooks.after_backward(step)
+        calls.call("after_backward", self, step)
         grad_norm = None
         if self.config.grad_clip:
             grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.config.grad_clip)
         self.optimizer.step()
-        if hooks is not None:
-            hooks.after_update(step)
+        calls.call("after_update", self, step)
         self.scheduler.step()
         if self.average is not None:
             self.average.update()
@@ -467,8 +447,7 @@ class StageTrainer:
             last = self.train_step()
             self.history.append(last["loss"])
             self.step += 1
-            if self.on_step is not None:
-                self.on_step(self.step, last)
+            self.callbacks.call("after_step", self, self.step, last)
             # The last step is always logged: a short stage (smoke) leaves no empty log.
             if main and self.logger is not None and (self.step % c.log_every == 0 or self.step == c.steps):
                 for key, value in last.items():

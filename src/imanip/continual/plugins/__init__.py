@@ -7,7 +7,7 @@ subclass of :class:`Plugin` (it need not be registered to be used in a method).
 
 from .adapters import SkillAdapters
 from .anchor import Anchor
-from .base import HOOKS, Plugin, PluginStepHooks, StageContext, check_hooks
+from .base import HOOKS, Plugin, PluginCallbacks, StageContext, check_hooks
 from .contrast import InstructionContrast
 from .distillation import Distillation
 from .ewc import EWC
@@ -23,7 +23,7 @@ PLUGINS = {cls.kind: cls for cls in (Replay, Prompts, Extension, Freeze, Distill
                                      InstructionContrast, SkillHeads, Anchor, SkillAdapters)}
 
 __all__ = [
-    "Plugin", "StageContext", "HOOKS", "check_hooks", "PluginStepHooks", "TeacherPlugin", "Replay", "Prompts", "Extension", "Freeze", "Distillation", "LwF",
+    "Plugin", "StageContext", "HOOKS", "check_hooks", "PluginCallbacks", "TeacherPlugin", "Replay", "Prompts", "Extension", "Freeze", "Distillation", "LwF",
     "EWC", "JointTraining", "InstructionContrast", "SkillHeads", "SkillAdapters", "Anchor", "PLUGINS", "FREEZE_POLICIES", "freeze_groups", "make_teacher",
     "sample_stats",
 ]

@@ -34,11 +34,14 @@ built (:func:`check_hooks`), since the learner would never call it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Mapping, Optional
+from typing import Any, Callable, ClassVar, Mapping, Optional
+
+from ...training.callbacks import POINTS, TrainerCallback
 
 
 @dataclass
@@ -61,6 +64,9 @@ class StageContext:
     skills: tuple = ()
     #: anything plugins hand each other within a stage
     shared: dict = field(default_factory=dict)
+    #: ``with ctx.averaged():`` the module holds what the stage will end on (the weights'
+    #: average under ``train.ema_decay``, else the weights as they are), while it trains
+    averaged: Callable[[], Any] = contextlib.nullcontext
 
     @property
     def seed(self) -> int:
@@ -171,27 +177,29 @@ def check_hooks(plugin: Plugin) -> None:
                                  f"it{hint}; the hooks are {list(HOOKS)} (rename a helper with a leading '_')")
 
 
-class PluginStepHooks:
-    """The plugins' per-step hooks bound to a stage's context, in the trainer's
-    :class:`~imanip.training.trainer.StepHooks` form; false when no plugin defines any, so
-    that the trainer's steps stay free of empty calls."""
+class PluginCallbacks(TrainerCallback):
+    """The plugins' per-step hooks bound to a stage's context, as one trainer callback; false
+    when no plugin defines any, so that the trainer's steps stay free of empty calls."""
 
     def __init__(self, plugins, ctx: StageContext):
         self.ctx = ctx
-        self.by_hook = {name: [p for p in plugins if p.overrides(name)]
-                        for name in ("before_backward", "after_backward", "after_update")}
+        self.by_hook = {name: [p for p in plugins if p.overrides(name)] for name in POINTS}
 
     def __bool__(self) -> bool:
         return any(self.by_hook.values())
 
-    def before_backward(self, step: int) -> None:
+    def before_backward(self, trainer, step: int) -> None:
         for p in self.by_hook["before_backward"]:
             p.before_backward(self.ctx, step)
 
-    def after_backward(self, step: int) -> None:
+    def after_backward(self, trainer, step: int) -> None:
         for p in self.by_hook["after_backward"]:
             p.after_backward(self.ctx, step)
 
-    def after_update(self, step: int) -> None:
+    def after_update(self, trainer, step: int) -> None:
         for p in self.by_hook["after_update"]:
             p.after_update(self.ctx, step)
+
+    def after_step(self, trainer, step: int, scalars: dict) -> None:
+        for p in self.by_hook["after_step"]:
+            p.after_step(self.ctx, step, scalars)
