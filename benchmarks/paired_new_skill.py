@@ -4,7 +4,8 @@
         --methods adapters,imanip_heads,heads_contrast --seeds 0,1 --reference heads_contrast
 
 Reads ``DIR/<method>_seed<k>.json`` (``benchmarks/continual.py --out``: the evaluation seeds
-100000+, from the stage's closed loop) and ``DIR/<method>_seed<k>_seeds200000.json`` (``imanip
+100000+, from the stage's closed loop; for a run trained with ``--episodes 0``,
+``DIR/<method>_seed<k>_evalseeds.json``, ``imanip eval --json`` on the same seeds) and ``DIR/<method>_seed<k>_seeds200000.json`` (``imanip
 eval --seed-base 200000 --json``: the held-out seeds that settings are chosen on). Episode ``i``
 of training seed ``k`` is paired across methods (same scene, same planner seed); the training
 seeds' episodes are pooled. Prints, per seed set, each method's successes and its paired
@@ -32,6 +33,9 @@ def episodes(path: Path, skill: str, stage: str = "1") -> list[bool]:
         rec = detail.get(skill)
     else:  # imanip eval --json
         rec = doc.get(skill)
+    if (not rec or "per_episode" not in rec) and path.with_name(path.stem + "_evalseeds.json").is_file():
+        # a run trained with --episodes 0, evaluated afterwards (imanip eval, the same seeds)
+        return episodes(path.with_name(path.stem + "_evalseeds.json"), skill, stage)
     if not rec or "per_episode" not in rec:
         raise SystemExit(f"{path}: no per-episode outcomes of {skill}")
     return [bool(x) for x in rec["per_episode"]]

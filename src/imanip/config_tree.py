@@ -31,7 +31,7 @@ SECTIONS: dict[str, dict[str, str]] = {
                                "stop_after_stage", "seeds")},
     "method": {k: k for k in ("methods", "per_keyframe", "prompt_length", "extend_dim", "distill_weight",
                               "memory_fraction", "selector", "pool", "skill_heads", "head_parts", "own_growth", "adapter_rank",
-                              "adapter_alpha", "adapter_targets", "freeze", "contrast_weight",
+                              "adapter_alpha", "adapter_targets", "adapter_lr_scale", "freeze", "contrast_weight",
                               "contrast_samples")},
     "eval": {k: k for k in ("episodes", "max_keyframes", "candidates", "videos", "eval_cache")},
     "probe": {k: f"probe_{k}" for k in ("at", "heldout_demos", "heldout_seed", "samples", "log_every")},

@@ -110,6 +110,7 @@ class ExperimentConfig:
     adapter_rank: Optional[int] = None
     adapter_alpha: Optional[float] = None
     adapter_targets: Optional[str] = None
+    adapter_lr_scale: Optional[float] = None
     freeze: Optional[str] = None
     #: the instruction contrast's weight and contrasted samples per batch
     #: (imanip.objectives.instruction_contrast; a weight switches it on for any method)
@@ -221,6 +222,8 @@ class ExperimentConfig:
         if self.probe_heldout_demos and not self.probe_at:
             raise ValueError("probe_heldout_demos is set but probe_at is empty: name the steps the probe "
                              "matches at (probe_at=0,200,400; the stage's end is always one)")
+        if self.adapter_lr_scale is not None and not (_finite(self.adapter_lr_scale) and self.adapter_lr_scale > 0):
+            raise ValueError(f"adapter_lr_scale must be > 0 (or none: the method's own), got {_shown(self.adapter_lr_scale)}")
         if self.arrival_radius is not None and not (_finite(self.arrival_radius) and self.arrival_radius > 0):
             raise ValueError(f"arrival_radius must be > 0 metres (or unset), got {_shown(self.arrival_radius)}")
         for key in ("distill_weight", "contrast_weight"):
@@ -313,7 +316,7 @@ class ExperimentConfig:
         out = {}
         for key in ("per_keyframe", "prompt_length", "extend_dim", "distill_weight", "memory_fraction", "selector",
                     "pool", "skill_heads", "head_parts", "own_growth", "adapter_rank", "adapter_alpha",
-                    "adapter_targets", "contrast_weight", "contrast_samples"):
+                    "adapter_targets", "adapter_lr_scale", "contrast_weight", "contrast_samples"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
         if self.freeze is not None:

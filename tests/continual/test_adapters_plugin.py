@@ -67,3 +67,43 @@ def test_a_stopped_adapter_stage_resumes_to_the_same_weights(tmp_path):
     a, b = resumed_and_uninterrupted(learner, tmp_path)
     assert set(a) == set(b) and any(".adapters.s1." in k for k in a)
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_the_adapters_learn_at_their_multiple_of_the_stage_rate(tmp_path):
+    """adapter_lr_scale=2 at lr x trains the adapters as lr 2x does (every trainable parameter of
+    an adapter stage is an adapter); the optimiser holds the scaled rate in a group of its own."""
+    datasets = _datasets(SKILLS[:2])
+
+    def run(out, lr, scale):
+        # the base stage trains nothing, so the stage of adapters is all that differs
+        cfg = LearnerConfig(train=TrainConfig(steps=3, batch_size=2, lr=lr, warmup_steps=1, progress=False),
+                            stats_batch=4, base_steps=0)
+        learner = ContinualLearner(Scenario.parse("B1-1N1", list(SKILLS[:2])),
+                                   preset("adapters").configure(adapter_rank=2, adapter_lr_scale=scale),
+                                   datasets, offline_evaluator(datasets), out, cfg, log=lambda *_: None)
+        learner.run()
+        return {k: v.clone() for k, v in learner.module.policy.state_dict().items()}
+
+    scaled, plain = run(tmp_path / "scaled", 1e-3, 2.0), run(tmp_path / "plain", 2e-3, 1.0)
+    assert all(torch.equal(scaled[k], plain[k]) for k in scaled)
+    one = run(tmp_path / "one", 1e-3, 1.0)
+    assert not all(torch.equal(scaled[k], one[k]) for k in scaled)
+
+
+def test_the_trainer_puts_each_scaled_group_in_its_own_optimiser_group_and_refuses_unknown_ones():
+    import pytest
+
+    from imanip.models.factory import make_policy
+    from imanip.objectives.action_loss import KeyframeActionLoss
+    from imanip.training import KeyframeBatches, StageTrainer
+
+    module = make_policy("cpu", seed=0)
+    module.policy.freeze(["encoder"])
+    cfg = TrainConfig(steps=1, batch_size=2, lr=1e-3, progress=False)
+    source = KeyframeBatches.from_datasets([synthetic_dataset()], seed=0)
+    t = StageTrainer(module, [KeyframeActionLoss(module)], source, cfg, lr_scales={"decoder": 4.0})
+    decoder = {id(p) for _, p in module.policy.parameter_groups()["decoder"] if p.requires_grad}
+    groups = {g["initial_lr"]: {id(p) for p in g["params"]} for g in t.optimizer.param_groups}  # before warm-up
+    assert groups[4e-3] == decoder and groups[1e-3] and not groups[1e-3] & decoder
+    with pytest.raises(ValueError, match="lr_scales names unknown groups"):
+        StageTrainer(module, [KeyframeActionLoss(module)], source, cfg, lr_scales={"decodr": 2.0})

@@ -167,6 +167,16 @@ class ContinualLearner:
         steps = self.config.base_steps if (stage.index == 0 and self.config.base_steps is not None) else c.steps
         return replace(c, steps=steps, seed=stage_seed(self.config.seed, stage.index))
 
+    def _lr_scales(self, ctx: StageContext) -> dict:
+        scales, by = {}, {}
+        for p in self.plugins:
+            for group, scale in p.learning_rates(ctx).items():
+                if group in scales and scales[group] != scale:
+                    raise ValueError(f"plugins {by[group]} and {p.kind} set the learning rate of {group!r} "
+                                     f"to {scales[group]} and {scale} times the stage's")
+                scales[group], by[group] = scale, p.kind
+        return scales
+
     def _hook(self, name: str, ctx: StageContext) -> None:
         for plugin in self.plugins:
             getattr(plugin, name)(ctx)
@@ -297,7 +307,7 @@ class ContinualLearner:
                 keyframe_share=self.config.keyframe_share, arrival_radius=self.config.arrival_radius,
                 wrap_source=wrap_source, extra_losses=lambda ctx=ctx: [loss for p in self.plugins for loss in p.losses(ctx)],
                 checkpoint=stage_dir / "trainer.pt", logger=self.logger, tag=f"stage{stage.index}",
-                callbacks=[callbacks] if callbacks else [])
+                callbacks=[callbacks] if callbacks else [], lr_scales=self._lr_scales(ctx))
             # what the stage will end on, for plugins that measure the model mid-stage
             ctx.averaged = trainer.averaged
             trainable, total = count_parameters(module)

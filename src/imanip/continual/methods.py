@@ -166,7 +166,9 @@ def heads_contrast() -> Method:
 
 def adapters() -> Method:
     """Per-skill low-rank adapters on the frozen base (beyond the paper, plugins/adapters.py):
-    each new skill a rank-4 update of every encoder and decoder layer, read by its rows only."""
+    each new skill a rank-4 update of every encoder and decoder layer, read by its rows only,
+    learning at 3x the stage's rate. Chosen as the study's own method on B5-1N1 by the
+    new skill on the held-out seeds 200000+ (docs/results.md, "Per-skill adapters")."""
     return Method("adapters", (SkillAdapters(),))
 
 

@@ -27,7 +27,7 @@ def build_stage(module, datasets: Sequence, config: TrainConfig, *, skill_ids: O
     ``wrap_source(source)`` may replace the batch source (replay mixes its memory in);
     ``extra_losses()`` is called after it, for the losses that follow the action loss
     (distillation, EWC, a contrast); ``trainer_options`` go to the trainer (checkpoint,
-    logger, tag, callbacks).
+    logger, tag, callbacks, lr_scales).
     """
     if not datasets:
         raise ValueError("build_stage: no datasets to train on")

@@ -22,7 +22,7 @@ import random
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Mapping, Optional, Sequence
 
 import numpy as np
 import torch
@@ -190,6 +190,9 @@ class StageTrainer:
         callbacks: :class:`~imanip.training.callbacks.TrainerCallback` objects called inside
             every step (before and after backward, after the update, after the step; see
             :mod:`imanip.training.callbacks`), their state kept in the checkpoint.
+        lr_scales: ``{parameter group: multiplier}`` of the learning rate for the policy's
+            groups (``VoxelPolicy.parameter_groups``) that learn at another rate than the rest
+            (per-skill adapters, whose low-rank factors start at zero); None: one rate.
         transforms: the :class:`~imanip.transforms.BatchTransform` list applied to every
             batch in order (None: what ``config`` asks for, :func:`~imanip.transforms.transforms_for`);
             their streams are checkpointed under their ``state_key``.
@@ -197,7 +200,8 @@ class StageTrainer:
 
     def __init__(self, module, losses: Sequence, sampler, config: TrainConfig,
                  checkpoint: Optional[str | Path] = None, logger=None, tag: str = "train",
-                 callbacks: Sequence[TrainerCallback] = (), transforms: Optional[Sequence] = None):
+                 callbacks: Sequence[TrainerCallback] = (), transforms: Optional[Sequence] = None,
+                 lr_scales: Optional[Mapping[str, float]] = None):
         self.module = module
         self.callbacks = CallbackList(callbacks)
         self.losses = list(losses)
@@ -212,6 +216,7 @@ class StageTrainer:
         self.params = [p for p in module.parameters() if p.requires_grad]
         if not self.params:
             raise ValueError("StageTrainer: no trainable parameters (everything is frozen)")
+        self.param_groups = self._param_groups(lr_scales or {})
         self.optimizer = self._make_optimizer()
         self.average = WeightAverage(self.params, config.ema_decay) if config.ema_decay else None
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, self._lr_factor)
@@ -255,19 +260,37 @@ class StageTrainer:
                  and not p.is_sparse for p in self.params)
         return {"fused": True} if ok and len({p.device.type for p in self.params}) == 1 else {}
 
+    def _param_groups(self, scales: Mapping[str, float]):
+        """The trainable parameters as the optimiser's groups: one at the configured rate,
+        and one per other multiplier in ``scales`` (parameters of the named policy groups)."""
+        if not scales:
+            return self.params
+        table = self.module.policy.parameter_groups()
+        unknown = sorted(set(scales) - set(table))
+        bad = {g: v for g, v in scales.items() if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0)}
+        if unknown or bad:
+            raise ValueError(f"StageTrainer: lr_scales names unknown groups {unknown} (known: {sorted(table)})"
+                             if unknown else f"StageTrainer: lr_scales must be finite and > 0, got {bad}")
+        scale_of = {id(p): float(scales[g]) for g, members in table.items() if g in scales for _, p in members}
+        by_scale: dict = {}
+        for p in self.params:
+            by_scale.setdefault(scale_of.get(id(p), 1.0), []).append(p)
+        return [dict(params=ps, lr=self.config.lr * k) for k, ps in sorted(by_scale.items())]
+
     def _make_optimizer(self):
         c = self.config
+        groups = self.param_groups
         if c.optimizer in ("adam", "adamw"):
             kind = torch.optim.Adam if c.optimizer == "adam" else torch.optim.AdamW
             fused = self._fused()
             try:
-                return kind(self.params, lr=c.lr, weight_decay=c.weight_decay, **fused)
+                return kind(groups, lr=c.lr, weight_decay=c.weight_decay, **fused)
             except (RuntimeError, TypeError):
                 if not fused:
                     raise
                 # a torch without the fused kernel for this device (CPU's came in 2.4)
-                return kind(self.params, lr=c.lr, weight_decay=c.weight_decay)
-        return torch.optim.SGD(self.params, lr=c.lr, momentum=0.9, weight_decay=c.weight_decay)
+                return kind(groups, lr=c.lr, weight_decay=c.weight_decay)
+        return torch.optim.SGD(groups, lr=c.lr, momentum=0.9, weight_decay=c.weight_decay)
 
     def _load_optimizer(self, saved: dict) -> None:
         """The saved moments and steps, under the kernel this trainer chose: PyTorch would take

@@ -9,6 +9,7 @@ calls, on every plugin of the method, in this order::
     training_skills(ctx, skills)  which skills' data the stage trains on
     batch_source(ctx, source)     wrap the batch source (replay mixes its memory in)
     losses(ctx)                   loss modules added to the action loss
+    learning_rates(ctx)           {parameter group: multiplier} of the stage's learning rate
         ... the stage trains; in every step:
             before_backward(ctx, step)   .grad is free to use (the trainer zeroes it next)
             after_backward(ctx, step)    the step's gradients are in .grad, before clipping
@@ -103,6 +104,11 @@ class Plugin:
     def losses(self, ctx: StageContext) -> list:
         return []
 
+    def learning_rates(self, ctx: StageContext) -> dict:
+        """``{parameter group: multiplier of the stage's learning rate}`` for the groups this
+        plugin trains at another rate (its adapters, say); the rest learn at the stage's."""
+        return {}
+
     def before_backward(self, ctx: StageContext, step: int) -> None:
         """Before step ``step`` (1-based) computes its gradients: the ``.grad`` fields are free
         to use (a reference gradient, say), the trainer zeroes them after this hook."""
@@ -154,6 +160,7 @@ class Plugin:
 
 #: every hook the learner calls (see the module docstring)
 HOOKS = ("start", "before_stage", "grow", "freeze_parameters", "training_skills", "batch_source", "losses",
+         "learning_rates",
          "before_backward", "after_backward", "after_update", "after_step", "after_training", "stage_record",
          "save", "load", "committed")
 _HOOK_PREFIXES = ("before_", "after_", "on_")
