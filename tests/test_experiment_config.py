@@ -95,3 +95,15 @@ def test_new_skills_get_their_own_demo_count_and_variations(tmp_path, monkeypatc
                                 ("new_variations_per_scene", 0, "new_variations_per_scene must be >= 1")):
         with pytest.raises(ValueError, match=message):
             ExperimentConfig.from_dict(dict(cfg, **{key: value}))
+
+
+def test_the_configuration_does_not_import_the_experiment_runner():
+    """experiment.py runs a configuration; the configuration (its checks, its tree, the methods
+    it names) needs nothing of it: no import circle."""
+    import subprocess
+    import sys
+
+    code = ("import sys, imanip.experiment_config as c; c.ExperimentConfig().tree(); "
+            "print('imanip.experiment' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

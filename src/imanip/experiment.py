@@ -14,11 +14,9 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from .experiment_config import EVAL_CACHE, EXPERIMENT_KEYS, ExperimentConfig  # noqa: F401 (EXPERIMENT_KEYS: for recipes)
+from .experiment_config import EVAL_CACHE, EXPERIMENT_KEYS, ExperimentConfig, method_from  # noqa: F401 (EXPERIMENT_KEYS, method_from: for recipes)
 from . import distributed as dist_utils
 from .continual import ContinualLearner, LearnerConfig, Scenario
-from .continual.methods import preset
-from .continual.plugins import PLUGINS
 from .continual.probe import JsonlSink, StageProbe, probe_sets, read_probe
 from .console import log
 from .data.demo_cache import prepare_datasets
@@ -32,22 +30,6 @@ from .report.compare import compare_runs, comparison_table
 from .report.plots import write_plots
 from .report.tables import markdown_report, success_table
 from .suite import Suite
-
-
-def method_from(cfg, name: str):
-    """The preset ``name`` with the experiment's method options applied (checked now, not mid-run).
-
-    An experiment's options apply to every method it runs: main options switch their
-    plugin on (or off); a plugin's own options (say ``per_keyframe``) apply to the methods
-    that have the plugin once the main options are applied, so ``selector`` on finetune
-    brings ``per_keyframe`` along, while ``per_keyframe`` alone adds no replay."""
-
-    changes = ExperimentConfig.from_dict(cfg).method_options()
-    mains = {c.main_option for c in PLUGINS.values()}
-    # main options first, so the options of a plugin they switch on apply to it too
-    method = preset(name).configure(**{k: v for k, v in changes.items() if k in mains})
-    present = method.options()
-    return method.configure(**{k: v for k, v in changes.items() if k not in mains and k in present})
 
 
 def skill_order(cfg) -> list[str]:

@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Optional
 
 from . import config_tree
-from .continual.methods import PRESETS
-from .continual.plugins import freeze_groups
+from .continual.methods import PRESETS, preset
+from .continual.plugins import PLUGINS, freeze_groups
 from .continual.plugins.heads import HEAD_PARTS
 from .continual.plugins.replay import POOLS
 from .data.choices import VARIATION_ORDERS
@@ -260,8 +260,6 @@ class ExperimentConfig:
     def tree(self) -> dict:
         """The resolved configuration, section by section: every field of every part, as a
         run uses it (``imanip run --print-config``; each run folder keeps it as config.json)."""
-        from .experiment import method_from
-
         flat = self.to_dict()
         out = {}
         for section, names in config_tree.SECTIONS.items():
@@ -322,6 +320,22 @@ class ExperimentConfig:
         if self.freeze is not None:
             out["freeze"] = self.freeze if "," not in self.freeze else tuple(self.freeze.split(","))
         return out
+
+
+def method_from(cfg, name: str):
+    """The preset ``name`` with the experiment's method options applied (checked now, not mid-run).
+
+    An experiment's options apply to every method it runs: main options switch their
+    plugin on (or off); a plugin's own options (say ``per_keyframe``) apply to the methods
+    that have the plugin once the main options are applied, so ``selector`` on finetune
+    brings ``per_keyframe`` along, while ``per_keyframe`` alone adds no replay."""
+
+    changes = ExperimentConfig.from_dict(cfg).method_options()
+    mains = {c.main_option for c in PLUGINS.values()}
+    # main options first, so the options of a plugin they switch on apply to it too
+    method = preset(name).configure(**{k: v for k, v in changes.items() if k in mains})
+    present = method.options()
+    return method.configure(**{k: v for k, v in changes.items() if k not in mains and k in present})
 
 
 def json_ready(value):
