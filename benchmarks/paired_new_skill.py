@@ -3,8 +3,8 @@
     python benchmarks/paired_new_skill.py --dir docs/results/continual/B5-1N1 --skill slide_block \\
         --methods adapters,imanip_heads,heads_contrast --seeds 0,1 --reference heads_contrast
 
-Reads ``DIR/<method>_seed<k>.json`` (``benchmarks/continual.py --out``: the evaluation seeds
-100000+, from the stage's closed loop; for a run trained with ``--episodes 0``,
+Reads ``DIR/<method>_seed<k>.json`` (``benchmarks/continual.py --out`` or a run's
+``results.json``: the evaluation seeds 100000+, from the stage's closed loop; for a run trained with ``--episodes 0``,
 ``DIR/<method>_seed<k>_evalseeds.json``, ``imanip eval --json`` on the same seeds) and ``DIR/<method>_seed<k>_seeds200000.json`` (``imanip
 eval --seed-base 200000 --json``: the held-out seeds that settings are chosen on). Episode ``i``
 of training seed ``k`` is paired across methods (same scene, same planner seed); the training
@@ -28,7 +28,10 @@ SETS = {"evaluation (100000+)": "", "held-out (200000+)": "_seeds200000"}
 
 def episodes(path: Path, skill: str, stage: str = "1") -> list[bool]:
     doc = read_json(path, "results file")
-    if "closed_loop_detail" in doc:  # benchmarks/continual.py's summary
+    if "stages" in doc:  # a run's results (imanip run, benchmarks/continual.py --out)
+        outcomes = doc["stages"][int(stage)].get("outcomes") or {}
+        rec = {"per_episode": outcomes[skill]["success"]} if skill in outcomes else None
+    elif "closed_loop_detail" in doc:  # benchmarks/continual.py's summary before it ran through imanip run
         detail = (doc.get("closed_loop_detail") or {}).get(stage, {}).get("detail", {})
         rec = detail.get(skill)
     else:  # imanip eval --json
@@ -42,7 +45,8 @@ def episodes(path: Path, skill: str, stage: str = "1") -> list[bool]:
 
 
 def offline(path: Path, skill: str) -> dict:
-    ev = read_json(path, "results file").get("evals") or [{}]
+    doc = read_json(path, "results file")
+    ev = doc.get("evals") or (doc.get("probe") or {}).get("evals") or [{}]
     return {name: {k: ev[-1][name][skill][k] for k in ("trans", "rot", "all")}
             for name in ("train_keyframes", "heldout_keyframes") if skill in ev[-1].get(name, {})}
 

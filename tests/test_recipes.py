@@ -90,10 +90,10 @@ def test_policy_digest_tells_policies_apart():
 
 
 def test_the_study_recipes_train_as_the_published_one_step_runs():
-    """main_table, ablation and replay_methods at the cpu budget: from the shared base, with the
-    probe, and each stage trained as benchmarks/continual.py trains the B5-1N1 runs the study's
-    settings were chosen on (its defaults: 800 steps, batch 4, lr 1e-3, 200 warmup steps, cosine,
-    no augmentation)."""
+    """main_table, ablation, replay_methods and new_skill (benchmarks/continual.py's) at the cpu
+    budget: from the shared base, with the probe, and each stage trained as the B5-1N1 runs the
+    study's settings were chosen on were trained (800 steps, batch 4, lr 1e-3, 200 warmup steps,
+    cosine, no augmentation)."""
     import dataclasses
 
     from imanip.experiment_config import SHARED_BASE, ExperimentConfig
@@ -101,7 +101,7 @@ def test_the_study_recipes_train_as_the_published_one_step_runs():
 
     script = dataclasses.asdict(TrainConfig(steps=800, batch_size=4, lr=1e-3, warmup_steps=200, schedule="cosine",
                                             augment=False, colour_swap=0.0, seed=3))
-    for name in ("main_table", "ablation", "replay_methods"):
+    for name in ("main_table", "ablation", "replay_methods", "new_skill"):
         cfg = ExperimentConfig.from_dict(resolve_config(load_recipe(ROOT / "recipes" / f"{name}.py"), []))
         assert cfg.base_policy == SHARED_BASE and (ROOT / SHARED_BASE).is_file() and cfg.base_steps == 0
         assert cfg.probe_at == [0, 200, 400] and cfg.probe_heldout_demos == 5 and cfg.probe_heldout_seed == 5000
@@ -109,3 +109,22 @@ def test_the_study_recipes_train_as_the_published_one_step_runs():
         mine = dataclasses.asdict(cfg.train_config(3))
         assert {k: v for k, v in mine.items() if k != "progress"} == \
             {k: v for k, v in script.items() if k != "progress"}, name
+
+
+def test_experiment_keys_are_flags_of_imanip_run(capsys):
+    """`imanip run R --steps 300` is `--set steps=300`: flags named after the keys, no table."""
+    from imanip.cli import main
+    from imanip.recipes import flag_pairs
+
+    assert flag_pairs(["--steps", "300", "--probe-at=0,100", "--train.ema-decay", "0.99", "--augment"], "x") == \
+        ["steps=300", "probe_at=0,100", "train.ema_decay=0.99", "augment=true"]
+    assert main(["run", str(ROOT / "recipes" / "new_skill.py"), "--steps", "300", "--probe-at=0,100",
+                 "--train.ema-decay", "0.99", "--no-such", "--print-config"]) == 1
+    assert "no_such: unknown key" in capsys.readouterr().err
+    assert main(["run", str(ROOT / "recipes" / "new_skill.py"), "--steps", "300", "--probe-at=0,100",
+                 "--train.ema-decay", "0.99", "--augment", "--print-config"]) == 0
+    tree = json.loads(capsys.readouterr().out)
+    assert (tree["train"]["steps"], tree["probe"]["at"], tree["train"]["ema_decay"], tree["train"]["augment"]) == \
+        (300, [0, 100], 0.99, True)
+    with pytest.raises(SystemExit):  # a stray word is no key
+        main(["run", str(ROOT / "recipes" / "new_skill.py"), "stray"])

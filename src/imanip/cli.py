@@ -693,7 +693,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra and getattr(args, "command", None) == "run":
+        # `imanip run R --steps 800` is `--set steps=800`: an experiment key is its own flag
+        from .recipes import flag_pairs
+
+        try:
+            args.set = (args.set or []) + flag_pairs(extra, "imanip run")
+        except ValueError as exc:
+            parser.error(str(exc))
+    elif extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     import logging
 
     # TorchRL announces every storage it allocates at INFO.

@@ -73,3 +73,25 @@ def resolve_config(recipe, sets: list[str]) -> dict:
     # Checked now (names, ranges), not after the first stage has trained.
     ExperimentConfig.from_dict(cfg)
     return cfg
+
+
+def flag_pairs(argv: list[str], command: str) -> list[str]:
+    """Command-line flags named after experiment keys -> ``key=value`` pairs for
+    :func:`resolve_config`: ``--steps 800``, ``--probe-at=0,200``, ``--train.ema-decay 0.999``;
+    a flag without a value (``--augment``) is ``true``. The keys (and their types) are the
+    experiment's own, so a flag needs no table: a wrong one is refused as ``--set`` refuses it."""
+    pairs, i = [], 0
+    while i < len(argv):
+        item = argv[i]
+        if not item.startswith("--") or item == "--":
+            raise ValueError(f"{command}: {item!r}: expected --KEY VALUE (an experiment key, e.g. --steps 800)")
+        name, sep, value = item[2:].partition("=")
+        if not sep:
+            if i + 1 < len(argv) and not argv[i + 1].startswith("--"):
+                value, i = argv[i + 1], i + 1
+            else:
+                value = "true"
+        section, dot, rest = name.rpartition(".")
+        pairs.append(f"{section}{dot}{rest.replace('-', '_')}={value}")
+        i += 1
+    return pairs
