@@ -114,12 +114,25 @@ def coerce_field(key: str, text: str, kind) -> Any:
             return kind(text)
         if origin in (tuple, list):
             inner = [a for a in typing.get_args(kind) if a is not Ellipsis]
-            cast = inner[0] if inner and inner[0] in (int, float) else parse_number
+            cast = inner[0] if inner and inner[0] in (int, float, str) else parse_number
             return origin(cast(t.strip()) for t in text.split(",") if t.strip())
+        if kind is dict or origin is dict:
+            raise ValueError
         return parse_number(text)
     except ValueError:
         name = getattr(kind, "__name__", str(kind))
         raise ValueError(f"--set {key}={text}: expected {name}{' or none' if optional else ''}") from None
+
+
+def kind_of(default) -> Any:
+    """The type a key without a declared one takes from its default (a recipe's own keys):
+    ``[0]`` -> ``list[int]``, ``["a"]`` or ``[]`` -> ``list[str]``, ``None`` -> any number or text."""
+    if isinstance(default, (list, tuple)):
+        inner = type(default[0]) if default and isinstance(default[0], (bool, int, float, str)) else str
+        return list[inner]
+    if isinstance(default, (bool, int, float, str)):
+        return type(default)
+    return Any
 
 
 def parse_number(text: str):

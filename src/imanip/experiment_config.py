@@ -51,9 +51,9 @@ class ExperimentConfig:
     #: a suite name of the registered skill package, or a suite JSON file
     suite: str = "paper"
     #: overrides the suite's order when given
-    skills: list = field(default_factory=list)
-    methods: list = field(default_factory=lambda: ["imanip"])
-    seeds: list = field(default_factory=lambda: [0])
+    skills: list[str] = field(default_factory=list)
+    methods: list[str] = field(default_factory=lambda: ["imanip"])
+    seeds: list[int] = field(default_factory=lambda: [0])
     demos: int = 20
     #: record each scene in this many variations (same layout, another instruction)
     variations_per_scene: int = 1
@@ -348,35 +348,13 @@ def json_ready(value):
 
 
 def coerce(key: str, text: str, default):
-    """``--set key=text`` as the type of the experiment field ``key`` (or of ``default``)."""
+    """``--set key=text`` as the type of the experiment field ``key`` (a recipe's own key: the
+    type of its ``default``), by the one coercion every ``key=value`` goes through
+    (:func:`~imanip.config_tree.coerce_field`)."""
     kind = ExperimentConfig.field_types().get(key)
-    optional = kind is not None and type(None) in typing.get_args(kind)
-    if optional and text.lower() in ("none", "null", ""):
-        return None
-    if optional:
-        kind = next(a for a in typing.get_args(kind) if a is not type(None))
-    if kind in (int, float, bool, str):
-        default = kind(0) if kind is not str else ""
-    try:
-        if isinstance(default, bool):
-            if text.lower() in ("1", "true", "yes", "on"):
-                return True
-            if text.lower() in ("0", "false", "no", "off"):
-                return False
-            raise ValueError
-        if isinstance(default, int):
-            return int(text)
-        if isinstance(default, float):
-            return float(text)
-        if isinstance(default, (list, tuple)):
-            items = [t.strip() for t in text.split(",") if t.strip()]
-            if (default and isinstance(default[0], int)) or key == "seeds" or typing.get_args(kind) == (int,):
-                return [int(t) for t in items]
-            return items
-        return text
-    except ValueError:
-        name = kind.__name__ if isinstance(kind, type) else type(default).__name__
-        raise ValueError(f"--set {key}={text}: expected {name}{' or none' if optional else ''}") from None
+    if kind is None:
+        kind = config_tree.kind_of(default)
+    return config_tree.coerce_field(key, text, kind)
 
 
 #: budget presets of the paper-experiment recipes (a recipe may override them); the
