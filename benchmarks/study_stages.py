@@ -1,0 +1,83 @@
+"""A continual run's stages as one markdown table: the closed loop beside the probe.
+
+    python benchmarks/study_stages.py docs/results/study/main/adapters_seed0 [RUN ...]
+
+Reads each run folder's ``results.json`` (closed loop per stage, parameters, seconds) and its
+probe (``probe.jsonl`` or results.json's ``probe``): per stage, the new skill's success, Old
+and All after the stage, the new skill's keyframe match at the stage's end on its training
+and held-out demos, and the largest change of an old skill's held-out match since it was
+learned (the base's at step 0 of stage 1, a new skill's at its stage's end: 0 when the old
+skills' outputs stayed exact).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from imanip.continual.probe import read_probe
+from imanip.files import read_json
+
+
+def stage_rows(run: Path) -> list[dict]:
+    doc = read_json(run / "results.json", "results file")
+    probe = read_probe(run / "probe.jsonl") if (run / "probe.jsonl").is_file() else doc.get("probe") or {}
+    evals = probe.get("evals", [])
+    last = {}
+    for e in evals:  # the stage's last probe point is its end
+        if e["stage"] not in last or e["step"] > last[e["stage"]]["step"]:
+            last[e["stage"]] = e
+    first = min(evals, key=lambda e: (e["stage"], e["step"])) if evals else None
+    metrics, rows = doc["metrics"], []
+    for t, st in enumerate(doc["stages"]):
+        row = dict(stage=t, new=st["new"], new_success=metrics["new"][t], old=metrics["old"][t], all=metrics["all"][t],
+                   params=st["trainable_params"], seconds=st["seconds"])
+        end = last.get(t)
+        if end and t > 0:
+            skill = st["new"][0]
+            row["keyframes"] = tuple(end[name][skill]["all"] for name in ("train_keyframes", "heldout_keyframes")
+                                     if skill in end.get(name, {}))
+            moved = []
+            for s in st["learned"]:
+                if s in st["new"]:
+                    continue
+                # against the match the skill had when it was learned: the base, or its own stage's end
+                learned_at = next(k for k, other in enumerate(doc["stages"]) if s in other["new"])
+                ref = last.get(learned_at) if learned_at > 0 else last.get(0, first)
+                if ref and s in ref.get("heldout_keyframes", {}) and s in end["heldout_keyframes"]:
+                    moved.append(abs(end["heldout_keyframes"][s]["all"] - ref["heldout_keyframes"][s]["all"]))
+            row["old_moved"] = max(moved, default=None)
+        rows.append(row)
+    return rows
+
+
+def pct(x) -> str:
+    return "" if x is None else f"{100 * x:.1f} %"
+
+
+def table(run: Path) -> str:
+    lines = [f"{run}", "", "| stage | new skill | new | Old | All | new skill's keyframes, training / held-out (all) "
+             "| old skills' held-out match moved (most) | trainable parameters | stage seconds |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in stage_rows(run):
+        kf = " / ".join(f"{x:.2f}" for x in r.get("keyframes", ()))
+        moved = "" if r.get("old_moved") is None else f"{r['old_moved']:.2f}"
+        lines.append(f"| {r['stage']} | {', '.join(r['new'])} | {pct(r['new_success']) if r['stage'] else ''} | "
+                     f"{pct(r['old'])} | {pct(r['all'])} | {kf} | {moved} | {r['params']:,} | {r['seconds']:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", help="run folders (results.json, probe.jsonl)")
+    args = p.parse_args(argv)
+    try:
+        print("\n\n".join(table(Path(r)) for r in args.runs))
+    except (FileNotFoundError, ValueError, KeyError) as exc:
+        raise SystemExit(f"study_stages.py: {exc}") from None
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,14 @@
+"""benchmarks/study_stages.py on a committed study run: the closed loop beside the probe."""
+
+from benchmark_scripts import BENCHMARKS, load_benchmark
+
+RUN = BENCHMARKS.parent / "docs" / "results" / "study" / "main" / "adapters_seed0"
+
+
+def test_the_stages_of_a_published_run():
+    rows = load_benchmark("study_stages").stage_rows(RUN)
+    assert rows[0]["all"] == 0.4 and "keyframes" not in rows[0]
+    assert rows[1]["new"] == ["slide_block"] and rows[1]["new_success"] == 0.08 and rows[1]["old"] == 0.4
+    # the adapters keep every old skill's outputs: no held-out match moved at any stage
+    assert all(r["old_moved"] == 0.0 for r in rows[1:])
+    assert rows[1]["keyframes"] == (0.9833, 0.2667) and rows[1]["params"] == 43412
