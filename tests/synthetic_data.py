@@ -38,3 +38,13 @@ def synthetic_dataset(n=8, seed=0, skill="toy"):
 
     data["action", "rot_idx"] = quaternion_to_bins(data["action", "quaternion"]).long()
     return KeyframeDataset(data, {"skill": skill, "instructions": [f"do the {skill} task"], "bounds": [-0.32, -0.32, -0.01, 0.32, 0.32, 0.63]})
+
+
+def grounded_dataset(n=8, seed=0, skill="toy"):
+    """:func:`synthetic_dataset` as two episodes asked for by two instructions, every sample a
+    keyframe observation: what the offline probe's instruction-grounding numbers need."""
+    ds = synthetic_dataset(n=n, seed=seed, skill=skill)
+    ds.data["episode"] = torch.arange(n) // (n // 2)
+    ds.data["is_keyframe_obs"] = torch.ones(n, dtype=torch.bool)
+    ds.meta["instructions"] = [f"do the {skill} task", f"undo the {skill} task"]
+    return ds
