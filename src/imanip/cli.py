@@ -253,6 +253,7 @@ def _cmd_replay(args) -> int:
 
 
 def _cmd_train(args) -> int:
+    from .cli_report import report_options
     from .training.single import train_policy
 
     if args.warmup_steps >= args.steps > 0:
@@ -270,7 +271,10 @@ def _cmd_train(args) -> int:
             lr=args.lr, seed=args.seed, resume=args.resume, augment=not args.no_augment,
             balance=args.balance, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
             overwrite=args.overwrite, keyframe_share=args.keyframe_share, arrival_radius=args.arrival_radius,
-            train_options=train_options, policy_options=policy_options,
+            train_options=train_options, policy_options=policy_options, demos=args.demos,
+            drop_recovery=args.drop_recovery, instruction_contrast=args.instruction_contrast,
+            contrast_samples=args.contrast_samples, stop_at=args.stop_at, report=report_options(args),
+            threads=args.threads,
         )
     except (FileNotFoundError, ValueError) as exc:
         return _fail("train", exc)
@@ -589,9 +593,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_replay)
 
     p = _command(sub, "train", "train the voxel policy on recorded datasets (multi-task, one stage)",
-                 "Writes OUT/policy.pt (with its sidecar policy.json), OUT/trainer.pt and OUT/logs; prints one "
-                 "JSON object.",
-                 "imanip train --data runs/data/open_drawer runs/data/turn_tap --out runs/base --steps 3000")
+                 "Writes OUT/policy.pt (with its sidecar policy.json), OUT/trainer.pt and OUT/logs; with a "
+                 "learning-report option also OUT/learning.jsonl (curve and probe as they come) and the summary "
+                 "(--summary, OUT/learning.json); prints one JSON object.",
+                 "imanip train --data runs/data/open_drawer runs/data/turn_tap --out runs/base --steps 3000 "
+                 "--probe-at 1000,2000 --heldout-demos 5 --episodes 10")
     p.add_argument("--data", nargs="+", required=True, help="dataset folders written by `imanip record`")
     p.add_argument("--out", required=True, help="run folder (policy.pt, trainer.pt, logs)")
     size = p.add_mutually_exclusive_group()
@@ -620,6 +626,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="any other training or policy field, as imanip run's tree names it: "
                         "train.ema_decay=0.999, policy.language_film=true (repeatable; default: the cpu "
                         "size's and TrainConfig's own values)")
+    from .cli_report import add_report_options, add_training_extras
+
+    add_training_extras(p, _count, _nonnegative_float)
+    add_report_options(p, _count)
     p.set_defaults(func=_cmd_train)
 
     p = _command(sub, "eval", "roll a policy checkpoint out in the simulator",
@@ -694,6 +704,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # what a results file records as the command that made it
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     import logging
 
     # TorchRL announces every storage it allocates at INFO.

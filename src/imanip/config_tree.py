@@ -122,6 +122,17 @@ def coerce_field(key: str, text: str, kind) -> Any:
         raise ValueError(f"--set {key}={text}: expected {name}{' or none' if optional else ''}") from None
 
 
+def parse_value(text: str):
+    """An untyped setting's value: ``none``/``null`` -> None, ``true``/``false`` -> a bool,
+    else as :func:`parse_number` reads it (for settings no dataclass field types)."""
+    low = text.lower()
+    if low in ("none", "null"):
+        return None
+    if low in ("true", "false"):
+        return low == "true"
+    return parse_number(text)
+
+
 def parse_number(text: str):
     """An int, else a float, else the text itself."""
     for cast in (int, float):
@@ -186,5 +197,8 @@ def stage_options(pairs, flags: Mapping[str, str], command: str) -> tuple[dict, 
         fields = owner_fields(section, without=flags.get(section, {}))
         if name not in fields:
             raise ValueError(f"{command}: --set {key}: unknown key; {section}.* takes {sorted(fields)}")
+        if name in opened[section]:
+            # the later one would win unseen: a typo in a long command line, most likely
+            raise ValueError(f"{command}: --set {key} is given twice")
         opened[section][name] = coerce_field(key, text.strip(), fields[name])
     return opened["train"], opened["policy"]

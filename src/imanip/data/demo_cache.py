@@ -22,12 +22,8 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, ke
 
     out = {}
     for skill in skills:
-        # Datasets from before keyframe sources existed were labelled by the heuristic.
-        suffix = "" if keyframes == "waypoints" else f"_{keyframes}"
-        paired = "" if variations_per_scene == 1 else f"_{variations_per_scene}perscene"
-        detours = "" if recovery is None else f"_recovery{recovery.per_keyframe}"
-        order = "" if variation_order == "drawn" else f"_{variation_order}"
-        path = Path(data_dir) / f"{skill}_{demos}demos{paired}{detours}{order}_seed{seed}{suffix}"
+        path = cache_folder(skill, demos, data_dir, seed, keyframes=keyframes, variations_per_scene=variations_per_scene,
+                            recovery=recovery, variation_order=variation_order)
         if (path / "meta.json").is_file():
             if (path / LEGACY_BUFFER).is_dir():
                 # Our own cache in the pickled layout older versions wrote: record it anew.
@@ -48,3 +44,14 @@ def prepare_datasets(skills, demos: int, data_dir: str | Path, seed: int = 0, ke
         log(f"  {json.dumps(stats.summary())}")
         out[skill] = KeyframeDataset.load(path)
     return out
+
+
+def cache_folder(skill: str, demos: int, data_dir: str | Path, seed: int = 0, keyframes: str = "waypoints",
+                 variations_per_scene: int = 1, recovery=None, variation_order: str = "drawn") -> Path:
+    """The folder :func:`prepare_datasets` keeps these demos in (what ``imanip train --data`` takes)."""
+    # Datasets from before keyframe sources existed were labelled by the heuristic.
+    suffix = "" if keyframes == "waypoints" else f"_{keyframes}"
+    paired = "" if variations_per_scene == 1 else f"_{variations_per_scene}perscene"
+    detours = "" if recovery is None else f"_recovery{recovery.per_keyframe}"
+    order = "" if variation_order == "drawn" else f"_{variation_order}"
+    return Path(data_dir) / f"{skill}_{demos}demos{paired}{detours}{order}_seed{seed}{suffix}"

@@ -1,6 +1,6 @@
 """One training stage assembled: batch source, losses, transforms, trainer.
 
-The continual learner (each stage), ``imanip train`` and ``benchmarks/learning.py`` build
+The continual learner (each stage) and ``imanip train`` (which ``benchmarks/learning.py`` runs) build
 their stage here, so one recipe means one stage wherever it runs: keyframe-balanced
 batches of the skills' datasets (:class:`~imanip.data.batches.KeyframeBatches`, with the
 budget's ``keyframe_share`` and ``arrival_radius``), the action loss with the
