@@ -1,4 +1,4 @@
-"""Where a training step of the real loop spends its time: learning.py's loop under cProfile.
+"""Where a training step of the real loop spends its time: imanip train's loop (through learning.py) under cProfile.
 
     python benchmarks/train_profile.py --profile-steps 40 -- \\
         --skills close_jar,open_drawer,sweep_to_dustpan,meat_off_grill,turn_tap --demos 20 \\
