@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 from synthetic_data import grounded_dataset
 
 from imanip.cli import main
@@ -93,3 +94,33 @@ def test_report_options_are_checked_before_any_demo_is_read(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["train", "--data", absent, "--out", str(tmp_path / "o"), "--probe-at", "0,5"])
     assert "integers >= 1" in capsys.readouterr().err
+
+
+def test_the_closed_loop_measures_the_average_and_the_raw_weights(data, tmp_path, capsys, monkeypatch):
+    import imanip.evaluation
+
+    seen = []
+
+    def evaluate_skills(module, skills, episodes, **options):
+        # what the simulator would roll out: the first parameter, to tell the two models apart
+        seen.append((episodes, next(module.parameters()).detach().clone(), options))
+        return {"_seconds": 1.0, **{s: dict(success=0.5, successes=1, episodes=episodes, failures=[1]) for s in skills}}
+
+    monkeypatch.setattr(imanip.evaluation, "evaluate_skills", evaluate_skills)
+    train, _ = data
+    assert main(["train", "--data", str(train), "--out", str(tmp_path / "run"), "--steps", "2", "--threads", "1",
+                 "--set", "train.ema_decay=0.5", "--episodes", "3", "--raw-episodes", "1", "--candidates", "2",
+                 "--summary", str(tmp_path / "summary.json")]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["closed_loop"] == {"toy": 0.5} and summary["raw"]["closed_loop"] == {"toy": 0.5}
+    assert summary["closed_loop_detail"]["toy"] == dict(successes=1, episodes=3, failures=[1])
+    (raw_n, raw_w, options), (n, final_w, _) = seen
+    assert (raw_n, n) == (1, 3) and options["candidates"] == 2 and options["workers"] >= 1
+    # the raw weights were put back after their episodes: the saved policy is the average
+    assert not torch.equal(raw_w, final_w)
+    saved = next(load_policy(tmp_path / "run" / "policy.pt")[0].parameters())
+    assert torch.equal(saved, final_w)
+    # a probe step past the run is refused before training
+    assert main(["train", "--data", str(train), "--out", str(tmp_path / "late"), "--steps", "2",
+                 "--probe-at", "5"]) == 1
+    assert "--probe-at 5: past the run's last step 2" in capsys.readouterr().err

@@ -66,6 +66,9 @@ class ReportOptions:
         """What the training configuration must allow (checked before any demo is read)."""
         if self.raw_episodes and train.ema_decay is None:
             raise ValueError("--raw-episodes compares the raw weights with their average: set train.ema_decay too")
+        late = [s for s in self.probe_steps if s > train.steps]
+        if late:
+            raise ValueError(f"--probe-at {','.join(map(str, late))}: past the run's last step {train.steps}")
 
     def summary_path(self, out: Path) -> Path:
         return Path(self.summary) if self.summary else out / "learning.json"
