@@ -199,5 +199,8 @@ def stage_options(pairs, flags: Mapping[str, str], command: str) -> tuple[dict, 
         fields = owner_fields(section, without=flags.get(section, {}))
         if name not in fields:
             raise ValueError(f"{command}: --set {key}: unknown key; {section}.* takes {sorted(fields)}")
+        if name in opened[section]:
+            # the later one would win unseen: a typo in a long command line, most likely
+            raise ValueError(f"{command}: --set {key} is given twice")
         opened[section][name] = coerce_field(key, text.strip(), fields[name])
     return opened["train"], opened["policy"]
