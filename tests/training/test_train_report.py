@@ -3,7 +3,9 @@
 The pinned file (tests/benchmarks/data/learning_golden.json) is what the old script, with
 its own fit loop, resume and probe, printed for these settings before it became a client
 of ``imanip train``: the summary and the sha256 of the trained weights. Weights are
-bit-identical only on the torch build and kind of CPU they were pinned on (torch 2.x on x86).
+bit-identical only on the torch build and kind of CPU they were pinned on (its ``hardware``);
+elsewhere the numbers are compared to within float32 rounding and the resumed run against an
+uninterrupted one of the same machine.
 """
 
 import hashlib
@@ -15,11 +17,33 @@ import torch
 from synthetic_data import grounded_dataset
 
 from imanip.cli import main
+from imanip.hardware import hardware
 from imanip.training import load_policy
 
 GOLDEN = json.loads((Path(__file__).parents[1] / "benchmarks" / "data" / "learning_golden.json").read_text())
 #: what differs between two runs of one configuration: timings, paths and the command
 VARYING = {"train_s", "train_seconds", "steps_per_s", "command", "policy", "policy_sha256"}
+
+
+#: whether this machine is the one the file was pinned on (another ISA rounds differently)
+PINNED_HERE = {k: hardware()[k] for k in GOLDEN["hardware"]} == GOLDEN["hardware"]
+
+
+def _close(a, b):
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        return a == pytest.approx(b, rel=1e-3, abs=1e-5)
+    return a == b
+
+
+def _as_pinned(summary, weights_sha):
+    """Equal to the pinned run: bit for bit where it was pinned, to rounding elsewhere."""
+    if PINNED_HERE:
+        return _steady(summary) == GOLDEN["summary"] and weights_sha == GOLDEN["weights_sha256"]
+    return _close(_steady(summary), GOLDEN["summary"])
 
 
 def _steady(doc):
@@ -59,8 +83,7 @@ def test_a_run_gives_the_old_scripts_weights_and_probe_numbers(data, tmp_path, c
     result = json.loads(capsys.readouterr().out.splitlines()[-1])
     summary = json.loads(Path(result["summary"]).read_text())
     assert result["summary"] == str(tmp_path / "run" / "learning.json")
-    assert _steady(summary) == GOLDEN["summary"]
-    assert _weights_sha(tmp_path / "run" / "policy.pt") == GOLDEN["weights_sha256"]
+    assert _as_pinned(summary, _weights_sha(tmp_path / "run" / "policy.pt"))
     assert summary["policy"] == str(tmp_path / "run" / "policy.pt") and summary["command"].startswith("imanip train")
     # each report was written as it came, after the run's setup
     lines = [json.loads(line) for line in (tmp_path / "run" / "learning.jsonl").read_text().splitlines()]
@@ -79,8 +102,13 @@ def test_a_run_stopped_and_resumed_continues_exactly(data, tmp_path, capsys):
     assert _train(data, out, "--resume") == 0
     result = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert result["resumed_at"] == 3 and result["steps_run"] == 3
-    assert _steady(json.loads(Path(result["summary"]).read_text())) == GOLDEN["summary"]
-    assert _weights_sha(out / "policy.pt") == GOLDEN["weights_sha256"]
+    resumed = json.loads(Path(result["summary"]).read_text())
+    assert _as_pinned(resumed, _weights_sha(out / "policy.pt"))
+    # and bit for bit the uninterrupted run of this machine
+    assert _train(data, tmp_path / "whole") == 0
+    whole = json.loads(Path(json.loads(capsys.readouterr().out.splitlines()[-1])["summary"]).read_text())
+    assert _steady(resumed) == _steady(whole)
+    assert _weights_sha(out / "policy.pt") == _weights_sha(tmp_path / "whole" / "policy.pt")
 
 
 def test_report_options_are_checked_before_any_demo_is_read(tmp_path, capsys):
