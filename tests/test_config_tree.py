@@ -21,10 +21,10 @@ def test_dotted_keys_reach_the_training_and_policy_fields(quickstart):
                                       "policy.conv_norm=none", "policy.unet_channels=16", "policy.size=cpu",
                                       "eval.episodes=3", "method.selector=herding"])
     exp = ExperimentConfig.from_dict(cfg)
-    assert exp.steps == 7 and exp.episodes == 3 and exp.selector == "herding"  # the flat keys, by their section
+    assert exp.train.steps == 7 and exp.eval.episodes == 3 and exp.method.selector == "herding"  # by their section
     train = exp.train_config(seed=4)
     assert isinstance(train, TrainConfig) and train.ema_decay == 0.999 and train.grad_clip is None
-    assert train.steps == 7 and train.seed == 4 and train.lr == exp.lr
+    assert train.steps == 7 and train.seed == 4 and train.lr == exp.train.lr
     policy = exp.policy_config()
     assert policy.conv_norm is None and policy.unet_channels == (16,) and policy.language_film  # cpu size kept
     tree = exp.tree()

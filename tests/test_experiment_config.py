@@ -41,20 +41,20 @@ def test_unset_method_options_keep_each_methods_own_and_recipe_keys_travel_along
             ExperimentConfig.from_dict(dict(EXPERIMENT_KEYS, **sentinel))
     legacy = dict(EXPERIMENT_KEYS, per_keyframe=None, distill_weight=None, selector="", base_policy="", orders=["a"])
     cfg = ExperimentConfig.from_dict(legacy)
-    assert cfg.per_keyframe is None and cfg.selector is None and cfg.base_policy is None
+    assert cfg.method.per_keyframe is None and cfg.method.selector is None and cfg.learner.base_policy is None
     assert cfg.extra == {"orders": ["a"]} and cfg.to_dict()["orders"] == ["a"]
     assert method_from(cfg, "imanip") == method_from(EXPERIMENT_KEYS, "imanip")
-    tuned = ExperimentConfig(methods=["finetune", "imanip"], per_keyframe=3, distill_weight=0.0)
+    tuned = ExperimentConfig.from_dict(dict(methods=["finetune", "imanip"], per_keyframe=3, distill_weight=0.0))
     assert method_from(tuned, "imanip").option("per_keyframe") == 3
     assert method_from(tuned, "imanip").plugin("distillation") is None
     assert method_from(tuned, "finetune").plugins == (), "a replay option alone does not add replay"
-    contrasted = ExperimentConfig(methods=["finetune"], contrast_weight=0.5, contrast_samples=3)
+    contrasted = ExperimentConfig.from_dict(dict(methods=["finetune"], contrast_weight=0.5, contrast_samples=3))
     assert method_from(contrasted, "finetune").plugin("instruction_contrast") == InstructionContrast(0.5, 3)
-    assert method_from(ExperimentConfig(contrast_samples=3), "finetune").plugins == ()
-    headed = ExperimentConfig(methods=["imanip"], skill_heads=True, pool="keyframes")
+    assert method_from(ExperimentConfig.from_dict(dict(contrast_samples=3)), "finetune").plugins == ()
+    headed = ExperimentConfig.from_dict(dict(methods=["imanip"], skill_heads=True, pool="keyframes"))
     assert method_from(headed, "imanip").plugin("heads") is not None
     assert method_from(headed, "imanip").option("pool") == "keyframes"
-    assert method_from(ExperimentConfig(skill_heads=False), "imanip_heads").plugin("heads") is None
+    assert method_from(ExperimentConfig.from_dict(dict(skill_heads=False)), "imanip_heads").plugin("heads") is None
     assert coerce("skill_heads", "true", None) is True
 
 
@@ -107,3 +107,44 @@ def test_the_configuration_does_not_import_the_experiment_runner():
             "print('imanip.experiment' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_the_configuration_is_its_sections_and_every_key_comes_from_a_field():
+    """Flat keys, dotted keys and their types are read off the sections' fields: one list."""
+    import dataclasses
+
+    from imanip import config_tree
+    from imanip.config_sections import SECTION_TYPES
+
+    cfg = ExperimentConfig.from_dict({"steps": 7, "train.warmup_steps": 2, "probe_at": [3, 0], "policy": "cpu",
+                                      "train": {"ema_decay": 0.9}, "policy.conv_norm": "group", "orders": ["a"]})
+    assert (cfg.train.steps, cfg.train.warmup_steps, cfg.probe.at, cfg.policy.size) == (7, 2, [0, 3], "cpu")
+    assert cfg.train.other == {"ema_decay": 0.9} and cfg.policy.overrides == {"conv_norm": "group"}
+    assert cfg.train_config(5).ema_decay == 0.9 and cfg.train_config(5).seed == 5
+    assert cfg.extra == {"orders": ["a"]}
+    fields = {(name, f.name) for name, cls in SECTION_TYPES.items() for f in dataclasses.fields(cls)}
+    assert set(config_tree.FLAT.values()) == fields and len(config_tree.FLAT) == len(fields), "one flat key per field"
+    assert set(EXPERIMENT_KEYS) == set(config_tree.FLAT)
+    # the flat form reads back to the same configuration
+    assert ExperimentConfig.from_dict(cfg.to_dict()) == cfg
+    assert coerce("probe_at", "0,200", None) == [0, 200] and coerce("methods", "finetune,tib", None) == ["finetune", "tib"]
+
+
+def test_a_stored_run_written_before_the_sections_keeps_its_settings():
+    """The main table's run of ours was written by the flat configuration; the sections give
+    back the very settings it stored, so `--resume` continues it (the learner compares them)."""
+    from pathlib import Path
+
+    import imanip.experiment as experiment
+    from imanip.continual.settings import run_settings
+    from imanip.files import read_json
+    from imanip.recipes import load_recipe, resolve_config
+
+    root = Path(__file__).resolve().parents[1]
+    stored = read_json(root / "docs/results/study/main/adapters_seed0/run.json", "run file")
+    cfg = ExperimentConfig.from_dict(resolve_config(load_recipe(root / "recipes/main_table.py"),
+                                                    ["methods=adapters", "seeds=0"]))
+    learner_config = experiment.learner_config(cfg, 0)
+    scenario = experiment.Scenario.parse(cfg.learner.scenario, experiment.skill_order(cfg),
+                                         known=experiment.skills().classes)
+    assert run_settings(scenario.skills, learner_config, experiment.run_settings_of(cfg)) == stored["settings"]

@@ -103,9 +103,10 @@ def test_the_study_recipes_train_as_the_published_one_step_runs():
                                             augment=False, colour_swap=0.0, seed=3))
     for name in ("main_table", "ablation", "replay_methods", "new_skill"):
         cfg = ExperimentConfig.from_dict(resolve_config(load_recipe(ROOT / "recipes" / f"{name}.py"), []))
-        assert cfg.base_policy == SHARED_BASE and (ROOT / SHARED_BASE).is_file() and cfg.base_steps == 0
-        assert cfg.probe_at == [0, 200, 400] and cfg.probe_heldout_demos == 5 and cfg.probe_heldout_seed == 5000
-        assert (cfg.demos, cfg.episodes, cfg.keyframe_share, cfg.arrival_radius) == (20, 25, 0.5, 0.03)
+        assert cfg.learner.base_policy == SHARED_BASE and (ROOT / SHARED_BASE).is_file() and cfg.learner.base_steps == 0
+        assert cfg.probe.at == [0, 200, 400] and cfg.probe.heldout_demos == 5 and cfg.probe.heldout_seed == 5000
+        assert (cfg.data.demos, cfg.eval.episodes, cfg.learner.keyframe_share, cfg.learner.arrival_radius) == \
+            (20, 25, 0.5, 0.03)
         mine = dataclasses.asdict(cfg.train_config(3))
         assert {k: v for k, v in mine.items() if k != "progress"} == \
             {k: v for k, v in script.items() if k != "progress"}, name

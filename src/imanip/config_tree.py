@@ -20,26 +20,31 @@ import dataclasses
 import typing
 from typing import Any, Mapping
 
-#: section -> the experiment keys it holds, by their name inside the section
-SECTIONS: dict[str, dict[str, str]] = {
-    "data": {k: k for k in ("suite", "skills", "demos", "variations_per_scene", "new_demos", "new_variations_per_scene",
-                            "variation_order", "recovery", "data_dir")},
-    "train": {k: k for k in ("steps", "batch_size", "lr", "warmup_steps", "augment", "mirror", "trans_sigma",
-                             "rot_sigma")},
-    "policy": {"size": "policy"},
-    "learner": {k: k for k in ("scenario", "base_steps", "base_policy", "keyframe_share", "arrival_radius",
-                               "stop_after_stage", "seeds")},
-    "method": {k: k for k in ("methods", "per_keyframe", "prompt_length", "extend_dim", "distill_weight",
-                              "memory_fraction", "selector", "pool", "skill_heads", "head_parts", "own_growth", "adapter_rank",
-                              "adapter_alpha", "adapter_targets", "adapter_lr_scale", "freeze", "contrast_weight",
-                              "contrast_samples")},
-    "eval": {k: k for k in ("episodes", "max_keyframes", "candidates", "videos", "eval_cache")},
-    "probe": {k: f"probe_{k}" for k in ("at", "heldout_demos", "heldout_seed", "samples", "log_every")},
-    "run": {k: k for k in ("budget", "logger", "overwrite")},
-}
 
-#: the experiment's field that holds a section's remaining fields, and their owner's name
-OPEN_SECTIONS = {"train": "train", "policy": "policy_overrides"}
+def _layout():
+    """Derived from the sections' dataclasses (imanip.config_sections), nothing kept by hand:
+    (section -> {name: flat key} of its closed fields, section -> the flat key of its open
+    field, flat key -> (section, field name), flat key -> type)."""
+    from .config_sections import SECTION_TYPES, flat_key
+
+    sections, opened, flat, types = {}, {}, {}, {}
+    for section, cls in SECTION_TYPES.items():
+        hints = typing.get_type_hints(cls)
+        sections[section] = {}
+        for f in dataclasses.fields(cls):
+            key = flat_key(section, f)
+            flat[key], types[key] = (section, f.name), hints[f.name]
+            if f.metadata.get("open"):
+                opened[section] = key
+            else:
+                sections[section][f.name] = key
+    return sections, opened, flat, types
+
+
+#: section -> the experiment keys it holds, by their name inside the section;
+#: the experiment's field that holds a section's remaining fields (their owner's);
+#: flat key -> (section, field); flat key -> its type
+SECTIONS, OPEN_SECTIONS, FLAT, FLAT_TYPES = _layout()
 
 #: owner fields that the experiment sets itself, with the key that sets them
 OWNED_ELSEWHERE = {

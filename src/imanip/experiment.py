@@ -36,7 +36,7 @@ def skill_order(cfg) -> list[str]:
     """The experiment's skills in order: its ``skills``, else its suite's (a registered
     suite name or a suite JSON file), each checked against the registered skills."""
 
-    get = cfg.get if isinstance(cfg, dict) else (lambda k, d=None: getattr(cfg, k, d))
+    get = cfg.get if isinstance(cfg, dict) else (lambda k, d=None: cfg.value(k))
     suites = skills().suites
     if get("skills"):
         order = list(get("skills"))
@@ -86,6 +86,13 @@ def process_command() -> str:
     return shlex.join([name] + sys.argv[1:])
 
 
+def learner_config(cfg: ExperimentConfig, seed: int) -> LearnerConfig:
+    """The continual learner's configuration of one run (seed ``seed``) of ``cfg``."""
+    return LearnerConfig(train=cfg.train_config(seed), base_steps=cfg.learner.base_steps, policy=cfg.policy.size,
+                         seed=int(seed), base_policy=cfg.learner.base_policy, keyframe_share=cfg.learner.keyframe_share,
+                         arrival_radius=cfg.learner.arrival_radius, policy_overrides=dict(cfg.policy.overrides))
+
+
 def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool = False,
                    stop_after_stage: Optional[int] = None) -> list[dict]:
     """Run every method x seed of ``cfg`` (an :class:`ExperimentConfig` or its dict) on its
@@ -107,38 +114,38 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
 
     cfg = ExperimentConfig.from_dict(cfg)
     if stop_after_stage is None:
-        stop_after_stage = cfg.stop_after_stage
-    scenario = Scenario.parse(cfg.scenario, skill_order(cfg), known=skills().classes)
+        stop_after_stage = cfg.learner.stop_after_stage
+    scenario = Scenario.parse(cfg.learner.scenario, skill_order(cfg), known=skills().classes)
     if stop_after_stage is not None and stop_after_stage >= len(scenario):
         raise ValueError(f"stop_after_stage {stop_after_stage}: {scenario.spec} has stages 0..{len(scenario) - 1}")
-    methods = [method_from(cfg, m) for m in cfg.methods]
+    methods = [method_from(cfg, m) for m in cfg.method.methods]
     if dist_utils.is_main():
-        owned = [f"{m.name}_seed{seed}" for m in methods for seed in cfg.seeds] + ["comparison.md", EVAL_CACHE]
-        claim_output(out, owned, overwrite=overwrite or cfg.overwrite, command="imanip run",
+        owned = [f"{m.name}_seed{seed}" for m in methods for seed in cfg.learner.seeds] + ["comparison.md", EVAL_CACHE]
+        claim_output(out, owned, overwrite=overwrite or cfg.run.overwrite, command="imanip run",
                      resumable=resume)
     dist_utils.barrier()
     t_demos = time.perf_counter()
     with dist_utils.main_first():
-        shared = dict(recovery=recovery_config(cfg.recovery), variation_order=cfg.variation_order,
+        shared = dict(recovery=recovery_config(cfg.data.recovery), variation_order=cfg.data.variation_order,
                       workers=1 if dist_utils.world_size() > 1 else (os.cpu_count() or 1))
         base = scenario.stages[0].new
-        datasets = prepare_datasets(base, cfg.demos, cfg.data_dir, variations_per_scene=cfg.variations_per_scene, **shared)
-        datasets.update(prepare_datasets(scenario.skills[len(base):], cfg.new_demos or cfg.demos, cfg.data_dir,
-                                         variations_per_scene=cfg.new_variations_per_scene or cfg.variations_per_scene,
+        datasets = prepare_datasets(base, cfg.data.demos, cfg.data.data_dir, variations_per_scene=cfg.data.variations_per_scene, **shared)
+        datasets.update(prepare_datasets(scenario.skills[len(base):], cfg.data.new_demos or cfg.data.demos, cfg.data.data_dir,
+                                         variations_per_scene=cfg.data.new_variations_per_scene or cfg.data.variations_per_scene,
                                          **shared))
         heldout = {}
-        if cfg.probe_at and cfg.probe_heldout_demos:
-            heldout = prepare_datasets(scenario.skills, cfg.probe_heldout_demos, cfg.data_dir,
-                                       seed=cfg.probe_heldout_seed, variation_order=cfg.variation_order,
+        if cfg.probe.at and cfg.probe.heldout_demos:
+            heldout = prepare_datasets(scenario.skills, cfg.probe.heldout_demos, cfg.data.data_dir,
+                                       seed=cfg.probe.heldout_seed, variation_order=cfg.data.variation_order,
                                        workers=shared["workers"])
-    sets = probe_sets(datasets, heldout, cfg.probe_samples, seed=0) if cfg.probe_at else None
+    sets = probe_sets(datasets, heldout, cfg.probe.samples, seed=0) if cfg.probe.at else None
     demo_seconds = round(time.perf_counter() - t_demos, 1)
     main = dist_utils.is_main()
-    evaluate = sim_evaluator(cfg.episodes, cfg.max_keyframes, videos=cfg.videos, candidates=cfg.candidates,
+    evaluate = sim_evaluator(cfg.eval.episodes, cfg.eval.max_keyframes, videos=cfg.eval.videos, candidates=cfg.eval.candidates,
                              cache_dir=cfg.eval_cache_dir(out), log=log)
     docs = []
     for method in methods:
-        for seed in cfg.seeds:
+        for seed in cfg.learner.seeds:
             run_dir = out / f"{method.name}_seed{seed}"
             if (run_dir / "results.json").is_file() and not (run_dir / "run.pt").exists():
                 raise ValueError(f"{run_dir}: holds results from another run; choose another --out")
@@ -153,18 +160,15 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
                     if main:
                         log(f"{run_dir}: already complete")
                     continue
-            train = cfg.train_config(seed)
-            lcfg = LearnerConfig(train=train, base_steps=cfg.base_steps, policy=cfg.policy, seed=int(seed),
-                                 base_policy=cfg.base_policy, keyframe_share=cfg.keyframe_share,
-                                 arrival_radius=cfg.arrival_radius, policy_overrides=dict(cfg.policy_overrides))
+            lcfg = learner_config(cfg, seed)
             log(f"{method.name} seed {seed} on {scenario.spec}: {list(scenario.skills)}")
             observers = []
             if sets is not None:
                 emit = JsonlSink(run_dir / PROBE_FILE, log=log) if main else (lambda row: None)
-                observers.append(StageProbe(at=tuple(cfg.probe_at), log_every=cfg.probe_log_every).watch(sets, emit))
+                observers.append(StageProbe(at=tuple(cfg.probe.at), log_every=cfg.probe.log_every).watch(sets, emit))
             learner = ContinualLearner(
                 scenario, method, datasets, evaluate, run_dir,
-                lcfg, logger=make_logger(cfg.logger, run_dir, f"{method.name}_seed{seed}"), log=log,
+                lcfg, logger=make_logger(cfg.run.logger, run_dir, f"{method.name}_seed{seed}"), log=log,
                 settings=run_settings_of(cfg), observers=observers,
             )
             t_run = time.perf_counter()

@@ -92,7 +92,7 @@ def test_probe_keys_are_a_section_and_checked():
 
     cfg = resolve_config(Recipe, ["probe.at=400,0,200", "probe.heldout_demos=5"])
     assert cfg["probe_at"] == [400, 0, 200] and cfg["probe_heldout_demos"] == 5
-    assert ExperimentConfig.from_dict(cfg).probe_at == [0, 200, 400]
+    assert ExperimentConfig.from_dict(cfg).probe.at == [0, 200, 400]
     assert ExperimentConfig.from_dict(cfg).tree()["probe"]["at"] == [0, 200, 400]
     with pytest.raises(ValueError, match="probe_at must list training steps >= 0"):
         ExperimentConfig.from_dict(dict(cfg, probe_at=[-1]))

@@ -202,7 +202,7 @@ def test_the_experiment_key_names_the_folder_or_turns_it_off(tmp_path):
     # "" from a recipe's dict (or --set eval_cache=) reads as unset: the default folder
     assert ExperimentConfig.from_dict(dict(EXPERIMENT_KEYS, eval_cache="")).eval_cache_dir(tmp_path) == \
         tmp_path / "eval_cache"
-    assert ExperimentConfig(eval_cache="none").eval_cache_dir(tmp_path) is None
-    assert ExperimentConfig(eval_cache="shared/cache").eval_cache_dir(tmp_path) == Path("shared/cache")
+    assert ExperimentConfig.from_dict(dict(eval_cache="none")).eval_cache_dir(tmp_path) is None
+    assert ExperimentConfig.from_dict(dict(eval_cache="shared/cache")).eval_cache_dir(tmp_path) == Path("shared/cache")
     with pytest.raises(ValueError, match=r"eval_cache must be a folder path.*got 3"):
-        ExperimentConfig(eval_cache=3)
+        ExperimentConfig.from_dict(dict(eval_cache=3))
