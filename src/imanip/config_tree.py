@@ -20,26 +20,31 @@ import dataclasses
 import typing
 from typing import Any, Mapping
 
-#: section -> the experiment keys it holds, by their name inside the section
-SECTIONS: dict[str, dict[str, str]] = {
-    "data": {k: k for k in ("suite", "skills", "demos", "variations_per_scene", "new_demos", "new_variations_per_scene",
-                            "variation_order", "recovery", "data_dir")},
-    "train": {k: k for k in ("steps", "batch_size", "lr", "warmup_steps", "augment", "mirror", "trans_sigma",
-                             "rot_sigma")},
-    "policy": {"size": "policy"},
-    "learner": {k: k for k in ("scenario", "base_steps", "base_policy", "keyframe_share", "arrival_radius",
-                               "stop_after_stage", "seeds")},
-    "method": {k: k for k in ("methods", "per_keyframe", "prompt_length", "extend_dim", "distill_weight",
-                              "memory_fraction", "selector", "pool", "skill_heads", "head_parts", "own_growth", "adapter_rank",
-                              "adapter_alpha", "adapter_targets", "adapter_lr_scale", "freeze", "contrast_weight",
-                              "contrast_samples")},
-    "eval": {k: k for k in ("episodes", "max_keyframes", "candidates", "videos", "eval_cache")},
-    "probe": {k: f"probe_{k}" for k in ("at", "heldout_demos", "heldout_seed", "samples", "log_every")},
-    "run": {k: k for k in ("budget", "logger", "overwrite")},
-}
 
-#: the experiment's field that holds a section's remaining fields, and their owner's name
-OPEN_SECTIONS = {"train": "train", "policy": "policy_overrides"}
+def _layout():
+    """Derived from the sections' dataclasses (imanip.config_sections), nothing kept by hand:
+    (section -> {name: flat key} of its closed fields, section -> the flat key of its open
+    field, flat key -> (section, field name), flat key -> type)."""
+    from .config_sections import SECTION_TYPES, flat_key
+
+    sections, opened, flat, types = {}, {}, {}, {}
+    for section, cls in SECTION_TYPES.items():
+        hints = typing.get_type_hints(cls)
+        sections[section] = {}
+        for f in dataclasses.fields(cls):
+            key = flat_key(section, f)
+            flat[key], types[key] = (section, f.name), hints[f.name]
+            if f.metadata.get("open"):
+                opened[section] = key
+            else:
+                sections[section][f.name] = key
+    return sections, opened, flat, types
+
+
+#: section -> the experiment keys it holds, by their name inside the section;
+#: the experiment's field that holds a section's remaining fields (their owner's);
+#: flat key -> (section, field); flat key -> its type
+SECTIONS, OPEN_SECTIONS, FLAT, FLAT_TYPES = _layout()
 
 #: owner fields that the experiment sets itself, with the key that sets them
 OWNED_ELSEWHERE = {
@@ -114,12 +119,25 @@ def coerce_field(key: str, text: str, kind) -> Any:
             return kind(text)
         if origin in (tuple, list):
             inner = [a for a in typing.get_args(kind) if a is not Ellipsis]
-            cast = inner[0] if inner and inner[0] in (int, float) else parse_number
+            cast = inner[0] if inner and inner[0] in (int, float, str) else parse_number
             return origin(cast(t.strip()) for t in text.split(",") if t.strip())
+        if kind is dict or origin is dict:
+            raise ValueError
         return parse_number(text)
     except ValueError:
         name = getattr(kind, "__name__", str(kind))
         raise ValueError(f"--set {key}={text}: expected {name}{' or none' if optional else ''}") from None
+
+
+def kind_of(default) -> Any:
+    """The type a key without a declared one takes from its default (a recipe's own keys):
+    ``[0]`` -> ``list[int]``, ``["a"]`` or ``[]`` -> ``list[str]``, ``None`` -> any number or text."""
+    if isinstance(default, (list, tuple)):
+        inner = type(default[0]) if default and isinstance(default[0], (bool, int, float, str)) else str
+        return list[inner]
+    if isinstance(default, (bool, int, float, str)):
+        return type(default)
+    return Any
 
 
 def parse_number(text: str):
@@ -186,5 +204,8 @@ def stage_options(pairs, flags: Mapping[str, str], command: str) -> tuple[dict, 
         fields = owner_fields(section, without=flags.get(section, {}))
         if name not in fields:
             raise ValueError(f"{command}: --set {key}: unknown key; {section}.* takes {sorted(fields)}")
+        if name in opened[section]:
+            # the later one would win unseen: a typo in a long command line, most likely
+            raise ValueError(f"{command}: --set {key} is given twice")
         opened[section][name] = coerce_field(key, text.strip(), fields[name])
     return opened["train"], opened["policy"]
