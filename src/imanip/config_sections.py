@@ -114,6 +114,14 @@ class TrainSection:
                            rot_sigma=self.rot_sigma, seed=int(seed), **self.other)
 
 
+def train_section(values: dict) -> TrainSection:
+    """TrainConfig fields by name -> the section that builds the TrainConfig (``imanip train``'s
+    flags and ``--set train.*`` go through the one place an experiment's do)."""
+    named = {f.name for f in fields(TrainSection) if not f.metadata.get("open")}
+    return TrainSection(**{k: v for k, v in values.items() if k in named},
+                        other={k: v for k, v in values.items() if k not in named})
+
+
 @dataclass
 class PolicySection:
     size: str = field(default="cpu", metadata={"flat": "policy"})

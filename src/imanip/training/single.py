@@ -11,7 +11,8 @@ from typing import Optional
 from ..models import factory
 from .checkpoint import save_policy
 from .stage import build_stage
-from .trainer import TrainConfig, TrainResult, steps_to_plateau
+from ..config_sections import train_section
+from .trainer import TrainResult, steps_to_plateau
 from .. import distributed as dist_utils
 from ..data.dataset import KeyframeDataset
 from ..files import atomic_write_json, claim_output, folder_lock
@@ -42,8 +43,8 @@ def train_policy(data, out, config="cpu", steps=3000, batch_size=4, lr=1e-3, see
     """
     train_options, policy_options = dict(train_options or {}), dict(policy_options or {})
     # Every setting checked before anything is read or written.
-    cfg = TrainConfig(**dict(dict(steps=steps, batch_size=batch_size, lr=lr, seed=seed, augment=augment,
-                                  warmup_steps=warmup_steps, grad_clip=grad_clip or None), **train_options))
+    cfg = train_section(dict(steps=steps, batch_size=batch_size, lr=lr, augment=augment, warmup_steps=warmup_steps,
+                             grad_clip=grad_clip or None, **train_options)).train_config(seed)
     if config not in factory.SIZES:
         raise ValueError(f"policy config must be one of {sorted(factory.SIZES)}, got {config!r}")
     factory.SIZES[config](**policy_options).validate()
