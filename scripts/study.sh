@@ -1,0 +1,74 @@
+#!/bin/bash
+# The paper's studies on our suite, in the order they are run (docs/study.md): the main table
+# (seed 0 of every method, the single-skill ceilings, seed 1), then the ablation and the
+# replay comparison. Every command resumes, and a run already complete is skipped, so this
+# script continues where the last session stopped:
+#
+#   nohup scripts/study.sh > runs/study.log 2>&1 &
+#   scripts/study.sh --list          # the commands, nothing run
+#
+# On a fresh machine it first copies the committed run folders and the evaluation cache
+# (docs/results/study/) back under runs/study/. Results are published by copying each run
+# folder back to docs/results/study/ as it ends (see docs/study.md, "What to keep").
+set -uo pipefail
+cd "$(dirname "$0")/.."
+
+MAIN="imanip run recipes/main_table.py --eval-cache runs/study/eval_cache --resume"
+STEP="--steps 800 --lr 1e-3 --batch-size 4 --no-augment --warmup-steps 200 --keyframe-share 0.5 --arrival-radius 0.03"
+commands=()
+for m in adapters finetune tib imanip joint; do
+  commands+=("$MAIN --set methods=$m --set seeds=0 --out runs/study/main_$m")
+done
+for s in slide_block put_in_drawer drag_stick push_buttons stack_blocks; do
+  # the new skills' ceilings: each alone, from scratch, on the protocol's 20 demos, the same steps
+  commands+=("[ -f docs/results/study/ceilings/$s.json ] || { imanip train --data runs/data/${s}_20demos_seed0 \
+--out runs/study/ceilings/$s $STEP --seed 0 --overwrite --json > docs/results/study/ceilings/${s}_train.json && \
+imanip eval runs/study/ceilings/$s/policy.pt --skills $s --episodes 25 --json > docs/results/study/ceilings/$s.json; }")
+done
+for m in adapters finetune tib imanip joint; do
+  commands+=("$MAIN --set methods=$m --set seeds=0,1 --out runs/study/main_$m")
+done
+commands+=("imanip run recipes/ablation.py --set seeds=0,1 --out runs/study/ablation --eval-cache runs/study/eval_cache --resume")
+commands+=("imanip run recipes/replay_methods.py --set seeds=0,1 --out runs/study/replay --eval-cache runs/study/eval_cache --resume")
+
+if [ "${1:-}" = "--list" ]; then
+  printf '%s\n' "${commands[@]}"
+  exit 0
+fi
+
+source .venv/bin/activate
+mkdir -p runs/study/eval_cache docs/results/study/ceilings
+cp -rn docs/results/study/eval_cache/. runs/study/eval_cache/ 2>/dev/null
+for published in docs/results/study/main/*_seed*; do
+  [ -d "$published" ] || continue
+  name=$(basename "$published")          # <method>_seed<k>
+  run="runs/study/main_${name%_seed*}/$name"
+  [ -e "$run/run.pt" ] || { mkdir -p "$run" && cp -r "$published/." "$run/"; }
+done
+# the demos are recorded into runs/data by the first run that needs them (seeded: the same demos)
+publish() {  # each main-table run folder's results beside the repository's (commit them)
+  for run in runs/study/main_*/*_seed*; do
+    [ -f "$run/results.json" ] || continue
+    dest="docs/results/study/main/$(basename "$run")"
+    mkdir -p "$dest"
+    for f in results.json probe.jsonl run.json run.pt report.md config.json plots; do
+      [ -e "$run/$f" ] && cp -r "$run/$f" "$dest/"
+    done
+    # replay's exemplars: only an unfinished run needs them to resume, and only the latest
+    rm -rf "$dest"/memory_*
+    latest=$(ls -d "$run"/memory_* 2>/dev/null | sort -V | tail -1)
+    if [ -n "$latest" ] && ! python -c "import json, re, sys; d = json.load(open(sys.argv[1])); \
+k = re.fullmatch(r'B\d+-(\d+)N\d+', d['scenario']).group(1); sys.exit(0 if d['completed'] >= 1 + int(k) else 1)" \
+        "$run/run.json" 2>/dev/null; then
+      cp -r "$latest" "$dest/"
+    fi
+  done
+  cp -r runs/study/eval_cache/. docs/results/study/eval_cache/
+}
+for c in "${commands[@]}"; do
+  echo "=== $(date -u +%FT%TZ) START $c"
+  bash -c "$c"
+  rc=$?
+  publish
+  echo "=== $(date -u +%FT%TZ) END rc=$rc $c"
+done
