@@ -186,16 +186,23 @@ def check_owner(section: str, values: Mapping, build) -> None:
         raise ValueError(f"{keys or section}: {exc}") from None
 
 
+def split_pair(item: str) -> tuple[str, str]:
+    """``key=value`` -> (key, value), stripped: how every ``--set`` is read."""
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"--set {item!r}: expected key=value")
+    return key.strip(), value.strip()
+
+
 def stage_options(pairs, flags: Mapping[str, str], command: str) -> tuple[dict, dict]:
     """``--set train.X=V`` / ``--set policy.X=V`` of a single-stage command (``imanip train``)
     -> (TrainConfig options, PolicyConfig options), typed by their fields. ``flags`` maps the
     fields the command has flags for to those flags: such a field is refused naming its flag."""
     opened = {"train": {}, "policy": {}}
     for pair in pairs:
-        key, sep, text = pair.partition("=")
-        key = key.strip()
+        key, text = split_pair(pair)
         section, _, name = key.partition(".")
-        if not sep or section not in opened or not name:
+        if section not in opened or not name:
             raise ValueError(f"{command}: --set {pair!r}: expected train.NAME=VALUE or policy.NAME=VALUE")
         if name in flags.get(section, {}):
             raise ValueError(f"{command}: --set {key}: use {flags[section][name]}")
@@ -207,5 +214,5 @@ def stage_options(pairs, flags: Mapping[str, str], command: str) -> tuple[dict, 
         if name in opened[section]:
             # the later one would win unseen: a typo in a long command line, most likely
             raise ValueError(f"{command}: --set {key} is given twice")
-        opened[section][name] = coerce_field(key, text.strip(), fields[name])
+        opened[section][name] = coerce_field(key, text, fields[name])
     return opened["train"], opened["policy"]

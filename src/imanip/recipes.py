@@ -41,10 +41,7 @@ def resolve_config(recipe, sets: list[str]) -> dict:
     cfg = dict(recipe.CONFIG)
     pairs = []
     for item in sets:
-        if "=" not in item:
-            raise ValueError(f"--set {item!r}: expected key=value")
-        key, value = item.split("=", 1)
-        pairs.append((key.strip(), value.strip()))
+        pairs.append(config_tree.split_pair(item))
     for key, value in pairs:
         if key == "budget":
             cfg["budget"] = value
