@@ -68,12 +68,44 @@ def table(run: Path) -> str:
     return "\n".join(lines)
 
 
+def method_row(run: Path) -> dict:
+    """One run as the main table reports it: All per step, the averages over the steps after
+    the base, final forgetting of the base skills, BWT, parameters per new skill, CPU-hours
+    (the stages' wall seconds times the cores the run had). Forgetting is each skill's best
+    success before the last stage less its last, averaged over the base skills and over all old."""
+    doc = read_json(run / "results.json", "results file")
+    m, stages = doc["metrics"], doc["stages"]
+    cores = (doc.get("hardware") or {}).get("cores", 1)
+    base = [m["forgetting_per_skill"][k] for k in stages[0]["new"] if k in m["forgetting_per_skill"]]
+    return dict(method=doc["method"], seed=doc.get("seed"), steps=len(stages) - 1, all=m["all"][1:], old=m["old"][1:],
+                new=m["new"][1:], avg_all=m["avg_all"], avg_new=m["avg_new"], forgetting=m["forgetting"], bwt=m["bwt"],
+                forgetting_base=sum(base) / len(base) if base else None,
+                params=stages[-1]["trainable_params"] if len(stages) > 1 else None,
+                cpu_hours=round(sum(st["seconds"] for st in stages) * cores / 3600, 2))
+
+
+def methods_table(runs) -> str:
+    rows = [method_row(Path(r)) for r in runs]
+    steps = max(r["steps"] for r in rows)
+    head = ["method", "seed"] + [f"All {t}" for t in range(1, steps + 1)] + \
+        ["All-avg", "New-avg", "forgetting, base skills", "forgetting, all old", "BWT", "trainable / new skill",
+         "CPU-h"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["method"], str(r["seed"])] + [pct(x) for x in r["all"]] + [""] * (steps - r["steps"]) + \
+            [pct(r["avg_all"]), pct(r["avg_new"]), pct(r["forgetting_base"]), pct(r["forgetting"]), pct(r["bwt"]),
+             f"{r['params']:,}" if r["params"] else "", f"{r['cpu_hours']:.2f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", help="run folders (results.json, probe.jsonl)")
+    p.add_argument("--methods", action="store_true", help="one row per run, as the main table reports methods")
     args = p.parse_args(argv)
     try:
-        print("\n\n".join(table(Path(r)) for r in args.runs))
+        print(methods_table(args.runs) if args.methods else "\n\n".join(table(Path(r)) for r in args.runs))
     except (FileNotFoundError, ValueError, KeyError) as exc:
         raise SystemExit(f"study_stages.py: {exc}") from None
     return 0

@@ -12,3 +12,11 @@ def test_the_stages_of_a_published_run():
     # the adapters keep every old skill's outputs: no held-out match moved at any stage
     assert all(r["old_moved"] == 0.0 for r in rows[1:])
     assert rows[1]["keyframes"] == (0.9833, 0.2667) and rows[1]["params"] == 43412
+
+
+def test_a_published_run_as_a_row_of_the_main_table():
+    bench = load_benchmark("study_stages")
+    row = bench.method_row(RUN)
+    assert row["method"] == "adapters" and row["steps"] == 5 and row["forgetting"] == 0.0
+    assert row["params"] == 43412 and row["cpu_hours"] > 0
+    assert "| adapters | 0 | 34.7 % |" in bench.methods_table([RUN])
