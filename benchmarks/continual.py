@@ -48,8 +48,7 @@ def main(argv=None) -> int:
     from imanip.files import atomic_write_json
     from imanip.recipes import flag_pairs, load_recipe, resolve_config
 
-    rest = [LEGACY_FLAGS.get(a.partition("=")[0], a.partition("=")[0]) + a.partition("=")[1] + a.partition("=")[2]
-            for a in rest]
+    rest = [LEGACY_FLAGS.get(flag, flag) + eq + value for flag, eq, value in (a.partition("=") for a in rest)]
     if not Path(args.base).is_file():
         raise SystemExit(f"continual.py: --base {args.base}: no such file")
     try:

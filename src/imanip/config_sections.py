@@ -21,7 +21,7 @@ LOGGERS = ("csv", "tensorboard", "wandb", "none", "")
 EVAL_CACHE = "eval_cache"
 
 
-def flat_key(section: str, f) -> str:
+def flat_key(f) -> str:
     """The flat key of a section's field: its name unless ``metadata["flat"]`` names another."""
     return f.metadata.get("flat", f.name)
 
@@ -308,7 +308,7 @@ class ProbeSection:
         for f in fields(self)[1:]:
             value, low = getattr(self, f.name), 1 if f.name == "log_every" else 0
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"{flat_key('probe', f)} must be an int >= {low}, got {value!r}")
+                raise ValueError(f"{flat_key(f)} must be an int >= {low}, got {value!r}")
         if self.heldout_demos and not self.at:
             raise ValueError("probe_heldout_demos is set but probe_at is empty: name the steps the probe "
                              "matches at (probe_at=0,200,400; the stage's end is always one)")

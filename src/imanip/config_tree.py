@@ -32,7 +32,7 @@ def _layout():
         hints = typing.get_type_hints(cls)
         sections[section] = {}
         for f in dataclasses.fields(cls):
-            key = flat_key(section, f)
+            key = flat_key(f)
             flat[key], types[key] = (section, f.name), hints[f.name]
             if f.metadata.get("open"):
                 opened[section] = key

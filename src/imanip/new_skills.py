@@ -31,7 +31,7 @@ def base_skills(path: str | Path) -> list[str]:
 
 def _names(value, key: str) -> list[str]:
     if isinstance(value, str):
-        value = [v for v in value.split(",")]
+        value = value.split(",")
     if not isinstance(value, (list, tuple)):
         raise ValueError(f"{key} must list skill names, got {value!r}")
     return [str(v).strip() for v in value if str(v).strip()]
