@@ -19,11 +19,17 @@ commands=()
 for m in adapters finetune tib imanip joint; do
   commands+=("$MAIN --set methods=$m --set seeds=0 --out runs/study/main_$m")
 done
-for s in slide_block put_in_drawer drag_stick push_buttons stack_blocks; do
+NEW=slide_block,put_in_drawer,drag_stick,push_buttons,stack_blocks
+# the new skills before any training on them: the base policy on the evaluation seeds (is a new skill learned?)
+commands+=("[ -f docs/results/study/zero_shot.json ] || { imanip eval docs/results/policies/base5.pt --skills $NEW \
+--episodes 25 --json > docs/results/study/zero_shot.json.part && mv docs/results/study/zero_shot.json.part \
+docs/results/study/zero_shot.json; }")
+for s in ${NEW//,/ }; do
   # the new skills' ceilings: each alone, from scratch, on the protocol's 20 demos, the same steps
   commands+=("[ -f docs/results/study/ceilings/$s.json ] || { imanip train --data runs/data/${s}_20demos_seed0 \
 --out runs/study/ceilings/$s $STEP --seed 0 --overwrite --json > docs/results/study/ceilings/${s}_train.json && \
-imanip eval runs/study/ceilings/$s/policy.pt --skills $s --episodes 25 --json > docs/results/study/ceilings/$s.json; }")
+imanip eval runs/study/ceilings/$s/policy.pt --skills $s --episodes 25 --json > docs/results/study/ceilings/$s.json.part \
+&& mv docs/results/study/ceilings/$s.json.part docs/results/study/ceilings/$s.json; }")
 done
 for m in adapters finetune tib imanip joint; do
   commands+=("$MAIN --set methods=$m --set seeds=0,1 --out runs/study/main_$m")

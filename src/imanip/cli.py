@@ -698,6 +698,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(same evaluation seeds; runs matched on their seed): difference, 95 %% interval, "
                         "McNemar's exact test")
     p.set_defaults(func=_cmd_report)
+    from .cli_study import add_study_command
+
+    add_study_command(sub, _command)
     return parser
 
 
