@@ -32,7 +32,15 @@ def add_study_command(sub, command) -> None:
     p.add_argument("--ceilings", nargs="+", default=None, metavar="FILE",
                    help="imanip eval --json files of each new skill trained alone (the single-skill ceilings; "
                         "default: that claim is left out)")
-    p.add_argument("--figure", default=None, metavar="PNG", help="write the Old / All figure here (default: no figure)")
+    p.add_argument("--by", choices=("method", "folder"), default="method",
+                   help="what makes a row: the run's method, or the folder holding its run folder (a recipe that "
+                        "runs one method under several settings, e.g. recipes/replay_methods.py)")
+    p.add_argument("--against", default=None, metavar="ROW",
+                   help="also compare every row with this one after the last stage, Old and New apart, on "
+                        "paired episodes (default: no such table)")
+    p.add_argument("--figure", default=None, metavar="PNG",
+                   help="write the figure here: Old / All per step, or for a one-step scenario Old and New per "
+                        "row with each seed's interval (default: no figure)")
     p.add_argument("--json", action="store_true", help="print the table rows and the claims as one JSON object")
     p.set_defaults(func=cmd_study)
 
@@ -55,6 +63,7 @@ def _reference(paths) -> dict:
 
 def cmd_study(args) -> int:
     from .cli import _fail
+    from .report.against import against_reference, against_table
     from .report.claims import claims_table, study_claims
     from .report.compare import load_run
     from .report.study import method_groups, study_summary, study_table
@@ -67,7 +76,11 @@ def cmd_study(args) -> int:
         labels[method] = name
     try:
         docs = [load_run(p) for p in args.runs]
+        if args.by == "folder":
+            for d in docs:  # .../<row>/<method>_seed<k>/results.json
+                d["method"] = Path(d["path"]).parent.parent.name
         groups = method_groups(docs)
+        against = against_reference(groups, args.against) if args.against else None
         if args.ours is not None and args.ours not in groups:
             raise ValueError(f"--ours {args.ours!r}: no run of that method among {sorted(groups)}")
         zero_shot = _reference([args.zero_shot]) if args.zero_shot else None
@@ -77,15 +90,21 @@ def cmd_study(args) -> int:
     except (FileNotFoundError, ValueError) as exc:
         return _fail("study", exc)
     if args.figure:
-        from .report.study_plot import write_study_figure
+        from .report.study_plot import write_rows_figure, write_study_figure
 
-        print(f"imanip study: wrote {write_study_figure(docs, args.figure, labels)}", file=sys.stderr)
+        one_step = max(len(d["stages"]) for d in docs) == 2
+        written = (write_rows_figure if one_step else write_study_figure)(docs, args.figure, labels)
+        print(f"imanip study: wrote {written}", file=sys.stderr)
     if args.json:
-        print(json.dumps(dict(rows=rows, claims=claims)))
+        print(json.dumps(dict(rows=rows, claims=claims, against=against)))
     else:
         print(study_table(rows, labels))
-        print()
-        print(claims_table(claims))
+        if against is not None:
+            print()
+            print(against_table(against, labels))
+        if claims:
+            print()
+            print(claims_table(claims))
     return 0
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from imanip.cli import main
 from imanip.files import DataFileError
+from imanip.report.against import against_reference, against_table
 from imanip.report.claims import (Episodes, claims_table, learned, new_skill_against, paired_metric, study_claims,
                                   verdict)
 from imanip.report.compare import load_run
@@ -23,7 +24,7 @@ def _flags(rate, rng):
     return [bool(x) for x in flags]
 
 
-def _doc(tmp_path, method, seed, rates, stages=3, name=None):
+def _doc(tmp_path, method, seed, rates, stages=3, name=None, one_step=False):
     """A B2-2N1 run whose stage t has each learned skill at ``rates[t][skill]`` over the seeds."""
     rng = np.random.default_rng(hash((method, seed)) % 2**32)
     plan = [(["a", "b"], ["a", "b"]), (["c"], ["a", "b", "c"]), (["d"], SKILLS)][:stages]
@@ -35,7 +36,8 @@ def _doc(tmp_path, method, seed, rates, stages=3, name=None):
                         seconds=360.0))
     folder = tmp_path / (name or f"{method}_seed{seed}")
     folder.mkdir(parents=True)
-    (folder / "results.json").write_text(json.dumps(dict(scenario="B2-2N1", method=method, seed=seed, skills=SKILLS,
+    scenario, skills = ("B2-1N1", SKILLS[:3]) if one_step else ("B2-2N1", SKILLS)
+    (folder / "results.json").write_text(json.dumps(dict(scenario=scenario, method=method, seed=seed, skills=skills,
                                                          stages=out, hardware=dict(cores=2))))
     return load_run(folder)
 
@@ -150,3 +152,39 @@ def test_imanip_study_prints_the_table_and_claims_and_draws_the_figure(runs, tmp
     assert "--ours 'tib': no run of that method" in capsys.readouterr().err
     assert main(["study", *folders, "--zero-shot", folders[0] + "/results.json"]) == 1
     assert "no skill with per-episode outcomes" in capsys.readouterr().err
+
+
+def _one_step(tmp_path):
+    """Three rows of one method under three settings, each in its own folder, two seeds."""
+    rows = dict(plain=[BASE, dict(a=0.0, b=0.1, c=0.5)], replay=[BASE, dict(a=0.4, b=0.5, c=0.5)],
+                other=[BASE, dict(a=0.1, b=0.1, c=0.1)])
+    return {name: [_doc(tmp_path / name, "imanip", s, rates, stages=2, one_step=True) for s in (0, 1)]
+            for name, rates in rows.items()}
+
+
+def test_every_row_is_read_against_the_reference_old_and_new_apart(tmp_path):
+    groups = _one_step(tmp_path)
+    rows = {r["row"]: r for r in against_reference(groups, "plain")}
+    assert "old_test" not in rows["plain"] and rows["plain"]["old"]["mean"] == pytest.approx(0.05)
+    old, new = rows["replay"]["old_test"], rows["replay"]["new_test"]
+    assert old["n"] == 2 * 2 * 20 and new["n"] == 2 * 20  # two old skills, one new, both seeds
+    assert old["diff"] == pytest.approx(0.4) and old["ci"][0] > 0 and old["mcnemar_p"] < 1e-6
+    assert new["diff"] == pytest.approx(0.0)
+    assert rows["other"]["new_test"]["diff"] == pytest.approx(-0.4)
+    text = against_table(list(rows.values()), {"plain": "R1"})
+    assert "Old − R1" in text and "| replay | 0,1 |" in text and "(reference)" in text
+    with pytest.raises(ValueError, match="--against 'temporal': no such row"):
+        against_reference(groups, "temporal")
+
+
+def test_imanip_study_makes_rows_of_folders_and_draws_a_one_step_study(tmp_path, capsys):
+    groups = _one_step(tmp_path)
+    folders = [str(tmp_path / name / f"imanip_seed{s}") for name in groups for s in (0, 1)]
+    # one method in every folder: as methods they are one row, and the same seed twice is refused
+    assert main(["study", *folders]) == 1
+    assert "both 'imanip' seed 0" in capsys.readouterr().err
+    png = tmp_path / "rows.png"
+    assert main(["study", *folders, "--by", "folder", "--against", "plain", "--figure", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "| replay | 0,1 |" in out and "Old − plain" in out
+    assert png.stat().st_size > 10_000

@@ -39,6 +39,7 @@ class Episodes:
     success: np.ndarray
     base: list  # the base stage's skills
     new: list  # per stage, its new skills
+    learned: list  # per stage, the skills learned by its end
 
     @classmethod
     def of(cls, doc: dict) -> "Episodes":
@@ -62,7 +63,8 @@ class Episodes:
                 rec = st["outcomes"][skill]
                 for s, ok in zip(rec["seed"], rec["success"]):
                     arr[t, skills.index(skill), col[int(s)]] = float(bool(ok))
-        return cls(skills, seeds or [], arr, list(stages[0]["new"]), [list(st["new"]) for st in stages])
+        return cls(skills, seeds or [], arr, list(stages[0]["new"]), [list(st["new"]) for st in stages],
+                   [list(st["learned"]) for st in stages])
 
     def cells(self, which: Callable[["Episodes"], list]) -> list:
         """The episodes (flattened) of the ``(stage, skill)`` cells ``which`` names."""
@@ -90,8 +92,7 @@ def base_forgetting(ep: Episodes, rates: np.ndarray) -> np.ndarray:
 
 
 def all_cells(ep: Episodes) -> list:
-    return [(t, j) for t in range(1, ep.success.shape[0]) for j in range(len(ep.skills))
-            if not np.isnan(ep.success[t, j, 0])]
+    return [(t, ep.skills.index(s)) for t in range(1, ep.success.shape[0]) for s in ep.learned[t]]
 
 
 def new_cells(ep: Episodes) -> list:

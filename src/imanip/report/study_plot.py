@@ -64,4 +64,50 @@ def write_study_figure(docs: list[dict], path: str | Path, labels: Optional[dict
     return path
 
 
-__all__ = ["write_study_figure"]
+def write_rows_figure(docs: list[dict], path: str | Path, labels: Optional[dict] = None) -> Path:
+    """For a one-step study (an ablation, a replay comparison): Old and New after the stage,
+    one line of the figure per row, each seed's run as a point with its 95 % Wilson interval
+    over the pooled episodes, the seeds' mean as a bar."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .against import _cells
+    from .claims import Episodes
+    from .intervals import wilson_interval
+
+    labels = labels or {}
+    groups = method_groups(docs)
+    names = list(groups)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 0.9 + 0.45 * len(names)), sharey=True)
+    for ax, which in zip(axes, ("old", "new")):
+        for i, name in enumerate(names):
+            rates = []
+            runs = groups[name]
+            for k, r in enumerate(runs):
+                flags = _cells(Episodes.of(r), which)
+                rate = sum(flags) / len(flags)
+                lo, hi = wilson_interval(rate, len(flags))
+                y = i + (k - (len(runs) - 1) / 2) * 0.18
+                ax.errorbar(100 * rate, y, xerr=[[100 * (rate - lo)], [100 * (hi - rate)]], fmt="o", markersize=4,
+                            capsize=2, color=f"C{k}", label=f"seed {r['seed']}" if i == 0 else None)
+                rates.append(rate)
+            ax.plot([100 * sum(rates) / len(rates)] * 2, [i - 0.3, i + 0.3], color="k", linewidth=2)
+        ax.set_title(f"{'Old' if which == 'old' else 'New'} skills after the stage (bars: 95 % Wilson; black: mean)",
+                     fontsize=9)
+        ax.set_xlim(-2, 102)
+        ax.grid(alpha=0.3, axis="x")
+        ax.set_xlabel("success (%)")
+    axes[0].set_yticks(range(len(names)), [labels.get(n, n) for n in names])
+    axes[0].invert_yaxis()
+    axes[1].legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"{docs[0]['scenario']}: every row's seeds", fontsize=10, y=1.08)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+__all__ = ["write_rows_figure", "write_study_figure"]
