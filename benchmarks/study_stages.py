@@ -2,6 +2,8 @@
 
     python benchmarks/study_stages.py docs/results/study/main/adapters_seed0 [RUN ...]
 
+    python benchmarks/study_stages.py --costs docs/results/study/main/*_seed*
+
 Reads each run folder's ``results.json`` (closed loop per stage, parameters, seconds) and its
 probe (``probe.jsonl`` or results.json's ``probe``): per stage, the new skill's success, Old
 and All after the stage, the new skill's keyframe match at the stage's end on its training
@@ -99,13 +101,47 @@ def methods_table(runs) -> str:
     return "\n".join(lines)
 
 
+def cost_row(run: Path) -> dict:
+    """Where a run's wall time went: training (the probe's training clock at each stage's end)
+    and the rest of each stage (its closed loop, the probe's offline matches, memory, saving)."""
+    doc = read_json(run / "results.json", "results file")
+    probe = read_probe(run / "probe.jsonl") if (run / "probe.jsonl").is_file() else doc.get("probe") or {}
+    train = {}
+    for e in probe.get("evals", []) + probe.get("curve", []):
+        train[e["stage"]] = max(train.get(e["stage"], 0.0), e.get("train_s", 0.0))
+    stages = doc["stages"]
+    cores = (doc.get("hardware") or {}).get("cores", 1)
+    wall = sum(st["seconds"] for st in stages[1:])
+    trained = sum(train.get(t, 0.0) for t in range(1, len(stages)))
+    return dict(run=str(run), method=doc["method"], seed=doc.get("seed"), stages=len(stages) - 1, training=trained,
+                rest=wall - trained, wall=wall, base=stages[0]["seconds"], cpu_hours=(wall + stages[0]["seconds"]) * cores / 3600)
+
+
+def costs_table(runs) -> str:
+    rows = [cost_row(Path(r)) for r in runs]
+    lines = ["| run | steps done | training (s) | closed loop, probe, saving (s) | stages (s) | base stage (s) | CPU-h |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['method']} seed {r['seed']} | {r['stages']} | {r['training']:,.0f} | {r['rest']:,.0f} | "
+                     f"{r['wall']:,.0f} | {r['base']:,.0f} | {r['cpu_hours']:.2f} |")
+    total = sum(r["cpu_hours"] for r in rows)
+    lines.append(f"| total | {sum(r['stages'] for r in rows)} | {sum(r['training'] for r in rows):,.0f} | "
+                 f"{sum(r['rest'] for r in rows):,.0f} | {sum(r['wall'] for r in rows):,.0f} | "
+                 f"{sum(r['base'] for r in rows):,.0f} | {total:.2f} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", help="run folders (results.json, probe.jsonl)")
     p.add_argument("--methods", action="store_true", help="one row per run, as the main table reports methods")
+    p.add_argument("--costs", action="store_true", help="one row per run: where its wall time went")
     args = p.parse_args(argv)
     try:
-        print(methods_table(args.runs) if args.methods else "\n\n".join(table(Path(r)) for r in args.runs))
+        if args.costs:
+            print(costs_table(args.runs))
+        else:
+            print(methods_table(args.runs) if args.methods else "\n\n".join(table(Path(r)) for r in args.runs))
     except (FileNotFoundError, ValueError, KeyError) as exc:
         raise SystemExit(f"study_stages.py: {exc}") from None
     return 0

@@ -20,3 +20,13 @@ def test_a_published_run_as_a_row_of_the_main_table():
     assert row["method"] == "adapters" and row["steps"] == 5 and row["forgetting"] == 0.0
     assert row["params"] == 43412 and row["cpu_hours"] > 0
     assert "| adapters | 0 | 34.7 % |" in bench.methods_table([RUN])
+
+
+def test_where_a_published_run_spent_its_time():
+    bench = load_benchmark("study_stages")
+    row = bench.cost_row(RUN)
+    # training is the probe's clock at each stage's end; the rest is the stages' other work
+    assert row["stages"] == 5 and 0 < row["training"] < row["wall"]
+    assert row["training"] + row["rest"] == row["wall"]
+    assert row["cpu_hours"] == (row["wall"] + row["base"]) * 2 / 3600
+    assert "| adapters seed 0 | 5 |" in bench.costs_table([RUN]) and "| total | 5 |" in bench.costs_table([RUN])
