@@ -6,6 +6,7 @@
 #
 #   nohup scripts/study.sh > runs/study.log 2>&1 &
 #   scripts/study.sh --list          # the commands, nothing run
+#   scripts/study.sh --publish       # copy the runs' results so far to docs/results/study/ (mid-run too)
 #
 # On a fresh machine it first copies the committed run folders and the evaluation cache
 # (docs/results/study/) back under runs/study/. Results are published by copying each run
@@ -43,34 +44,62 @@ if [ "${1:-}" = "--list" ]; then
 fi
 
 source .venv/bin/activate
-mkdir -p runs/study/eval_cache docs/results/study/ceilings
-cp -rn docs/results/study/eval_cache/. runs/study/eval_cache/ 2>/dev/null
-for published in docs/results/study/main/*_seed*; do
-  [ -d "$published" ] || continue
-  name=$(basename "$published")          # <method>_seed<k>
-  run="runs/study/main_${name%_seed*}/$name"
-  [ -e "$run/run.pt" ] || { mkdir -p "$run" && cp -r "$published/." "$run/"; }
-done
-# the demos are recorded into runs/data by the first run that needs them (seeded: the same demos)
-publish() {  # each main-table run folder's results beside the repository's (commit them)
-  for run in runs/study/main_*/*_seed*; do
+# a run folder and where it is published: runs/study/main_<m>/<m>_seed<k> -> docs/results/study/main/<m>_seed<k>,
+# runs/study/ablation/<m>_seed<k> -> .../ablation/<m>_seed<k>, runs/study/replay/<row>/imanip_seed<k> -> .../replay/<row>/...
+published_of() {
+  case "$1" in
+    runs/study/main_*) echo "docs/results/study/main/$(basename "$1")" ;;
+    *) echo "docs/results/study/${1#runs/study/}" ;;
+  esac
+}
+run_of() {
+  case "$1" in
+    docs/results/study/main/*) name=$(basename "$1"); echo "runs/study/main_${name%_seed*}/$name" ;;
+    *) echo "runs/study/${1#docs/results/study/}" ;;
+  esac
+}
+complete() {  # the run's sidecar names every stage of its scenario as completed
+  python -c "import json, re, sys; d = json.load(open(sys.argv[1])); \
+k = re.fullmatch(r'B\d+-(\d+)N\d+', d['scenario']).group(1); sys.exit(0 if d['completed'] >= 1 + int(k) else 1)" \
+    "$1/run.json" 2>/dev/null
+}
+run_folders() { ls -d runs/study/main_*/*_seed* runs/study/ablation/*_seed* runs/study/replay/*/*_seed* 2>/dev/null; }
+publish() {  # each run folder's results beside the repository's (commit them)
+  for run in $(run_folders); do
     [ -f "$run/results.json" ] || continue
-    dest="docs/results/study/main/$(basename "$run")"
+    dest=$(published_of "$run")
     mkdir -p "$dest"
-    for f in results.json probe.jsonl run.json run.pt report.md config.json plots; do
+    for f in results.json probe.jsonl run.json report.md config.json plots; do
       [ -e "$run/$f" ] && cp -r "$run/$f" "$dest/"
     done
-    # replay's exemplars: only an unfinished run needs them to resume, and only the latest
     rm -rf "$dest"/memory_*
-    latest=$(ls -d "$run"/memory_* 2>/dev/null | sort -V | tail -1)
-    if [ -n "$latest" ] && ! python -c "import json, re, sys; d = json.load(open(sys.argv[1])); \
-k = re.fullmatch(r'B\d+-(\d+)N\d+', d['scenario']).group(1); sys.exit(0 if d['completed'] >= 1 + int(k) else 1)" \
-        "$run/run.json" 2>/dev/null; then
-      cp -r "$latest" "$dest/"
+    if complete "$run"; then
+      # a finished run resumes as complete from its sidecar: its weights (10 MB) stay out, and an
+      # unfinished stage's checkpoint published before must go (a fresh machine would resume from it)
+      rm -f "$dest/run.pt"
+    else
+      # an unfinished one needs its checkpoint and the replay memory it names, only the latest
+      cp "$run/run.pt" "$dest/" 2>/dev/null
+      latest=$(ls -d "$run"/memory_* 2>/dev/null | sort -V | tail -1)
+      [ -n "$latest" ] && cp -r "$latest" "$dest/"
     fi
   done
   cp -r runs/study/eval_cache/. docs/results/study/eval_cache/
 }
+if [ "${1:-}" = "--publish" ]; then
+  publish
+  exit 0
+fi
+
+mkdir -p runs/study/eval_cache docs/results/study/ceilings
+cp -rn docs/results/study/eval_cache/. runs/study/eval_cache/ 2>/dev/null
+# on a fresh machine: the committed run folders back where the commands resume them
+for published in $(ls -d docs/results/study/main/*_seed* docs/results/study/ablation/*_seed* \
+                   docs/results/study/replay/*/*_seed* 2>/dev/null); do
+  run=$(run_of "$published")
+  [ -e "$run/run.pt" ] || [ -e "$run/results.json" ] || { mkdir -p "$run" && cp -r "$published/." "$run/"; }
+done
+# the demos are recorded into runs/data by the first run that needs them (seeded: the same demos)
 for c in "${commands[@]}"; do
   echo "=== $(date -u +%FT%TZ) START $c"
   bash -c "$c"

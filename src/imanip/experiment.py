@@ -93,6 +93,16 @@ def learner_config(cfg: ExperimentConfig, seed: int) -> LearnerConfig:
                          arrival_radius=cfg.learner.arrival_radius, policy_overrides=dict(cfg.policy.overrides))
 
 
+def _published_complete(run_dir: Path, stages: int) -> bool:
+    """Whether ``run_dir`` holds a run that completed all ``stages`` whose ``run.pt`` was left
+    out (its ``run.json`` sidecar, written with it, names the completed stages)."""
+    sidecar = run_dir / "run.json"
+    if not sidecar.is_file():
+        return False
+    meta = read_json(sidecar, "run checkpoint's sidecar")
+    return meta.get("kind") == "imanip.run" and meta.get("completed") == stages
+
+
 def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool = False,
                    stop_after_stage: Optional[int] = None) -> list[dict]:
     """Run every method x seed of ``cfg`` (an :class:`ExperimentConfig` or its dict) on its
@@ -147,9 +157,16 @@ def run_experiment(cfg, out: str | Path, resume: bool = False, overwrite: bool =
     for method in methods:
         for seed in cfg.learner.seeds:
             run_dir = out / f"{method.name}_seed{seed}"
-            if (run_dir / "results.json").is_file() and not (run_dir / "run.pt").exists():
-                raise ValueError(f"{run_dir}: holds results from another run; choose another --out")
             done = run_dir / "run.pt"
+            if (run_dir / "results.json").is_file() and not done.exists():
+                # A finished run may be kept without its checkpoint (the weights are what take the
+                # room): its sidecar still says how many stages it completed.
+                if not (resume and _published_complete(run_dir, len(scenario))):
+                    raise ValueError(f"{run_dir}: holds results from another run; choose another --out")
+                docs.append(read_json(run_dir / "results.json", "results file"))
+                if main:
+                    log(f"{run_dir}: already complete (results kept without run.pt)")
+                continue
             if done.exists() and resume:
                 completed = load_tensors(done, "run checkpoint").get("completed")
                 if completed == len(scenario) or (stop_after_stage is not None and completed > stop_after_stage):

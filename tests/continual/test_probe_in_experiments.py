@@ -100,3 +100,19 @@ def test_probe_keys_are_a_section_and_checked():
         ExperimentConfig.from_dict(dict(cfg, probe_at=[]))
     with pytest.raises(ValueError, match="probe.at=x"):
         resolve_config(Recipe, ["probe.at=x"])
+
+
+def test_a_finished_run_kept_without_its_checkpoint_resumes_as_complete(fake_sim, tmp_path):
+    out = tmp_path / "out"
+    first = experiment.run_experiment(config(), out)[0]
+    run = out / "imanip_seed0"
+    (run / "run.pt").unlink()  # published with results, probe and sidecar, not the weights
+    again = experiment.run_experiment(config(), out, resume=True)[0]
+    assert again["stages"] == first["stages"]
+    # an unfinished one cannot resume without its weights: refused, not retrained over
+    experiment.run_experiment(config(), tmp_path / "part", stop_after_stage=0)
+    (tmp_path / "part" / "imanip_seed0" / "run.pt").unlink()
+    with pytest.raises(ValueError, match="holds results from another run"):
+        experiment.run_experiment(config(), tmp_path / "part", resume=True)
+    with pytest.raises(FileExistsError, match="pass --resume"):
+        experiment.run_experiment(config(), out)  # without --resume, a complete folder is still refused
