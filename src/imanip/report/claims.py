@@ -129,15 +129,19 @@ def paired_metric(runs_a: list[dict], runs_b: list[dict], metric: str, resamples
         if a.seeds != seeds or b.seeds != seeds or a.skills != b.skills:
             raise DataFileError(f"{metric}: the runs were evaluated on other seeds or skills; they do not pair")
     draws = _draws(len(seeds), resamples, seed)
-    point = np.mean([fn(a, a.success.mean(axis=2)[None])[0] - fn(b, b.success.mean(axis=2)[None])[0]
-                     for a, b in pairs])
-    boot = np.mean([fn(a, a.success[:, :, draws].mean(axis=3).transpose(2, 0, 1))
-                    - fn(b, b.success[:, :, draws].mean(axis=3).transpose(2, 0, 1)) for a, b in pairs], axis=0)
-    xa = [x for a, _ in pairs for x in a.cells(cells)]
-    xb = [x for _, b in pairs for x in b.cells(cells)]
-    test = paired_difference(xa, xb)
-    return dict(metric=metric, seeds=shared, a=float(np.mean([fn(a, a.success.mean(axis=2)[None])[0] for a, _ in pairs])),
-                b=float(np.mean([fn(b, b.success.mean(axis=2)[None])[0] for _, b in pairs])), diff=float(point),
+
+    def value(ep: Episodes) -> float:
+        return float(fn(ep, ep.success.mean(axis=2)[None])[0])
+
+    def resampled(ep: Episodes) -> np.ndarray:  # (resamples,): the metric on each draw of seeds
+        return fn(ep, ep.success[:, :, draws].mean(axis=3).transpose(2, 0, 1))
+
+    va, vb = [value(a) for a, _ in pairs], [value(b) for _, b in pairs]
+    boot = np.mean([resampled(a) - resampled(b) for a, b in pairs], axis=0)
+    test = paired_difference([x for a, _ in pairs for x in a.cells(cells)],
+                             [x for _, b in pairs for x in b.cells(cells)])
+    return dict(metric=metric, seeds=shared, a=float(np.mean(va)), b=float(np.mean(vb)),
+                diff=float(np.mean(va) - np.mean(vb)),
                 ci=[float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))], episodes=test["n"],
                 a_only=test["a_only"], b_only=test["b_only"], mcnemar_p=test["mcnemar_p"])
 
