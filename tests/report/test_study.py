@@ -130,8 +130,9 @@ def test_the_claims_name_the_methods_they_lack(runs):
     by = {r["claim"]: r for r in rows}
     assert by["iManip forgets the base skills less than finetune"]["verdict"] == "confirmed"
     assert "iManip's All-average is above TIB's" not in by  # no TIB run: no row, not a made-up one
-    assert by["ours keeps the base skills (forgetting after the last step <= 3 pts, mean of the seeds)"]["verdict"] \
-        in ("confirmed", "refuted")
+    forgets = by["target: ours forgets <= 3 pts of the base skills after the last step"]
+    assert forgets["verdict"] == "met" or forgets["verdict"].startswith("missed by ")
+    assert "target: ours's All-average >= joint training's" not in by  # no joint run
     assert "| **confirmed** |" in claims_table(rows)
 
 
@@ -188,3 +189,14 @@ def test_imanip_study_makes_rows_of_folders_and_draws_a_one_step_study(tmp_path,
     out = capsys.readouterr().out
     assert "| replay | 0,1 |" in out and "Old − plain" in out
     assert png.stat().st_size > 10_000
+
+
+def test_our_targets_say_met_or_by_how_much_they_are_missed(runs):
+    groups = method_groups(runs)
+    ceilings = {s: dict(per_episode=[True] * 10 + [False] * 10, per_episode_seed=SEEDS) for s in ("c", "d")}
+    rows = study_claims(dict(ours=groups["keep"], joint=groups["forget"]), ceilings=ceilings, ours="ours")
+    by = {r["claim"]: r for r in rows}
+    # keep: All-average above forget's, so the joint target is met
+    assert by["target: ours's All-average >= joint training's"]["verdict"] == "met"
+    # New of keep: c 40 %, d 30 % against ceilings of 50 %: missed by 15 points
+    assert by["target: ours's New-average >= the mean of the single-skill ceilings"]["verdict"] == "missed by 15.0 pts"

@@ -225,6 +225,34 @@ def _metric_claim(claim, paper, groups, a, b, metric, sign, labels) -> Optional[
                 diff=_pts(test), p=_p(test), verdict=verdict(test, sign), test=test)
 
 
+def _targets(groups: dict, ours: str, ceilings: Optional[dict], labels: dict) -> list[dict]:
+    """The targets set for our method: met or missed on the point estimate (the mean of the
+    seeds), with the paired test beside it where there is one; a miss says by how much."""
+    name, rows = labels.get(ours, ours), []
+    f = spread(run_forgetting(r) for r in groups[ours] if is_complete(r))
+    if f is not None:
+        rows.append(dict(claim=f"target: {name} forgets <= 3 pts of the base skills after the last step", paper="",
+                         ours=f"{fmt(f, points=True)} pts", diff="", p="",
+                         verdict="met" if f["mean"] <= 0.03 else f"missed by {100 * (f['mean'] - 0.03):.1f} pts"))
+    joint = _metric_claim(f"target: {name}'s All-average >= joint training's", "", groups, ours, "joint",
+                          "all_average", +1, labels)
+    if joint is not None and "test" in joint:
+        d = joint["test"]["diff"]
+        joint["verdict"] = "met" if d >= 0 else f"missed by {-100 * d:.1f} pts"
+        rows.append(joint)
+    if ceilings is not None:
+        steps = new_skill_against(groups[ours], ceilings)
+        if steps:
+            a = sum(t["rate_a"] for t in steps) / len(steps)
+            b = sum(t["rate_b"] for t in steps) / len(steps)
+            per = "; ".join(f"{t['skill'][0]} {_pct(t['rate_a'])} vs {_pct(t['rate_b'])} ({_pts(t)}, p {_p(t)})"
+                            for t in steps)
+            rows.append(dict(claim=f"target: {name}'s New-average >= the mean of the single-skill ceilings", paper="",
+                             ours=f"{_pct(a)} vs {_pct(b)}: {per}", diff="", p="",
+                             verdict="met" if a >= b else f"missed by {100 * (b - a):.1f} pts"))
+    return rows
+
+
 def study_claims(groups: dict, zero_shot: Optional[dict] = None, ceilings: Optional[dict] = None,
                  ours: Optional[str] = None, labels: Optional[dict] = None) -> list[dict]:
     """The paper's B5-5N1 claims (and, with ``ours``, the claims made for our method) over the
@@ -255,23 +283,7 @@ def study_claims(groups: dict, zero_shot: Optional[dict] = None, ceilings: Optio
                              "base policy on the same seeds)", paper="iManip New 52, 32, 64, 16, 12 %", ours=per,
                              diff="", p="", verdict=state, steps=steps))
     if ours is not None and ours in groups:
-        f = spread(run_forgetting(r) for r in groups[ours] if is_complete(r))
-        if f is not None:
-            rows.append(dict(claim=f"{labels.get(ours, ours)} keeps the base skills (forgetting after the last step "
-                             "<= 3 pts, mean of the seeds)", paper="", ours=f"{fmt(f, points=True)} pts", diff="", p="",
-                             verdict="confirmed" if f["mean"] <= 0.03 else "refuted"))
-        rows.append(_metric_claim(f"{labels.get(ours, ours)}'s All-average reaches joint training's", "", groups, ours,
-                                  "joint", "all_average", +1, labels))
-        if ceilings is not None:
-            steps = new_skill_against(groups[ours], ceilings)
-            if steps:
-                a = sum(t["rate_a"] for t in steps) / len(steps)
-                b = sum(t["rate_b"] for t in steps) / len(steps)
-                per = "; ".join(f"{t['skill'][0]} {_pct(t['rate_a'])} vs {_pct(t['rate_b'])} ({_pts(t)})" for t in steps)
-                worse = [t for t in steps if t["ci"][1] < 0]
-                rows.append(dict(claim=f"{labels.get(ours, ours)}'s New reaches each skill's single-skill ceiling",
-                                 paper="", ours=f"mean {_pct(a)} vs {_pct(b)}: {per}", diff="", p="",
-                                 verdict="confirmed" if a >= b else "refuted" if worse else "undecided"))
+        rows += _targets(groups, ours, ceilings, labels)
     return [r for r in rows if r is not None]
 
 
@@ -283,7 +295,8 @@ def claims_table(rows: list[dict]) -> str:
     lines += ["", "Differences: A minus B, the mean over the training seeds both completed; the interval is a paired "
               "bootstrap over the evaluation seeds (2,000 draws, one draw for every stage, skill and training seed); "
               "McNemar's exact p on the pooled episodes the metric reads. Confirmed: the interval on the claimed side "
-              "of 0 and p < 0.05; refuted: on the other side; otherwise undecided."]
+              "of 0 and p < 0.05; refuted: on the other side; otherwise undecided. A target is met or missed on the "
+              "mean of the seeds."]
     return "\n".join(lines)
 
 
