@@ -28,7 +28,7 @@ docs/results/study/zero_shot.json; }")
 for s in ${NEW//,/ }; do
   # the new skills' ceilings: each alone, from scratch, on the protocol's 20 demos, the same steps
   commands+=("[ -f docs/results/study/ceilings/$s.json ] || { imanip train --data runs/data/${s}_20demos_seed0 \
---out runs/study/ceilings/$s $STEP --seed 0 --overwrite --json > docs/results/study/ceilings/${s}_train.json && \
+--out runs/study/ceilings/$s $STEP --seed 0 --overwrite --json > docs/results/study/ceilings/train/$s.json && \
 imanip eval runs/study/ceilings/$s/policy.pt --skills $s --episodes 25 --json > docs/results/study/ceilings/$s.json.part \
 && mv docs/results/study/ceilings/$s.json.part docs/results/study/ceilings/$s.json; }")
 done
@@ -91,7 +91,7 @@ if [ "${1:-}" = "--publish" ]; then
   exit 0
 fi
 
-mkdir -p runs/study/eval_cache docs/results/study/ceilings
+mkdir -p runs/study/eval_cache docs/results/study/ceilings/train
 cp -rn docs/results/study/eval_cache/. runs/study/eval_cache/ 2>/dev/null
 # on a fresh machine: the committed run folders back where the commands resume them
 for published in $(ls -d docs/results/study/main/*_seed* docs/results/study/ablation/*_seed* \
