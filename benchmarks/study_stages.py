@@ -113,21 +113,32 @@ def cost_row(run: Path) -> dict:
     cores = (doc.get("hardware") or {}).get("cores", 1)
     wall = sum(st["seconds"] for st in stages[1:])
     trained = sum(train.get(t, 0.0) for t in range(1, len(stages)))
+    # runs since the learner timed its closed loop and named the skills the cache answered
+    timed = all("eval_seconds" in st for st in stages[1:])
+    closed = sum(st["eval_seconds"] for st in stages[1:]) if timed else None
+    cached = sum(len(st.get("cached", [])) for st in stages[1:]) if timed else None
     return dict(run=str(run), method=doc["method"], seed=doc.get("seed"), stages=len(stages) - 1, training=trained,
-                rest=wall - trained, wall=wall, base=stages[0]["seconds"], cpu_hours=(wall + stages[0]["seconds"]) * cores / 3600)
+                closed_loop=closed, cached=cached, evaluated=sum(len(st["learned"]) for st in stages[1:]),
+                rest=wall - trained, wall=wall, base=stages[0]["seconds"],
+                cpu_hours=(wall + stages[0]["seconds"]) * cores / 3600)
 
 
 def costs_table(runs) -> str:
     rows = [cost_row(Path(r)) for r in runs]
-    lines = ["| run | steps done | training (s) | closed loop, probe, saving (s) | stages (s) | base stage (s) | CPU-h |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| run | steps done | training (s) | closed loop (s) | closed loop, probe, saving (s) "
+             "| skill evaluations read from the cache | stages (s) | base stage (s) | CPU-h |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['method']} seed {r['seed']} | {r['stages']} | {r['training']:,.0f} | {r['rest']:,.0f} | "
-                     f"{r['wall']:,.0f} | {r['base']:,.0f} | {r['cpu_hours']:.2f} |")
+        closed = "" if r["closed_loop"] is None else f"{r['closed_loop']:,.0f}"
+        cached = "" if r["cached"] is None else f"{r['cached']} of {r['evaluated']}"
+        lines.append(f"| {r['method']} seed {r['seed']} | {r['stages']} | {r['training']:,.0f} | {closed} | "
+                     f"{r['rest']:,.0f} | {cached} | {r['wall']:,.0f} | {r['base']:,.0f} | {r['cpu_hours']:.2f} |")
     total = sum(r["cpu_hours"] for r in rows)
-    lines.append(f"| total | {sum(r['stages'] for r in rows)} | {sum(r['training'] for r in rows):,.0f} | "
-                 f"{sum(r['rest'] for r in rows):,.0f} | {sum(r['wall'] for r in rows):,.0f} | "
+    lines.append(f"| total | {sum(r['stages'] for r in rows)} | {sum(r['training'] for r in rows):,.0f} | | "
+                 f"{sum(r['rest'] for r in rows):,.0f} | | {sum(r['wall'] for r in rows):,.0f} | "
                  f"{sum(r['base'] for r in rows):,.0f} | {total:.2f} |")
+    lines += ["", "Training: the probe's training clock at each stage's end. Closed loop and the cache's answers: "
+              "recorded by runs since the learner timed them (blank before)."]
     return "\n".join(lines)
 
 

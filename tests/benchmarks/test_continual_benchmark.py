@@ -67,7 +67,7 @@ def test_the_script_and_imanip_run_make_the_same_run(fake_sim, base, tmp_path, c
     def measured(doc):  # what the two paths must agree on; wall times and the command differ
         evals = [{k: v for k, v in e.items() if k != "train_s"} for e in doc["probe"]["evals"]]
         curve = [{k: v for k, v in c.items() if not k.endswith("_s")} for c in doc["probe"]["curve"]]
-        stages = [{k: v for k, v in st.items() if k != "seconds"} for st in doc["stages"]]
+        stages = [{k: v for k, v in st.items() if not k.endswith("seconds")} for st in doc["stages"]]
         return stages, doc["metrics"], evals, curve
 
     assert measured(summary) == measured(user)

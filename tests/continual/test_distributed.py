@@ -65,8 +65,8 @@ def test_two_rank_run_keeps_replicas_equal_and_resumes_exactly(tmp_path):
     full = _ranks(tmp_path / "full")
     assert [r["world"] for r in full] == [2, 2]
     assert full[0]["digest"] == full[1]["digest"], "the ranks' policies drifted apart"
-    same = [{k: v for k, v in st.items() if k != "seconds"} for st in full[0]["doc"]["stages"]]
-    assert same == [{k: v for k, v in st.items() if k != "seconds"} for st in full[1]["doc"]["stages"]], \
+    same = [{k: v for k, v in st.items() if not k.endswith("seconds")} for st in full[0]["doc"]["stages"]]
+    assert same == [{k: v for k, v in st.items() if not k.endswith("seconds")} for st in full[1]["doc"]["stages"]], \
         "every rank holds rank 0's results and the global loss"
     written = json.loads((tmp_path / "full" / "results.json").read_text())
     assert set(written["stages"][1]["success"]) == {"s0", "s1"}

@@ -152,6 +152,7 @@ def _run_state(out):
     doc = json.loads((out / "results.json").read_text())
     for stage in doc["stages"]:
         stage.pop("seconds")
+        stage.pop("eval_seconds")
     return doc, load_tensors(out / "run.pt")["policy"]["state_dict"]
 
 
@@ -330,3 +331,16 @@ def test_a_finetune_runs_stage_policy_is_another_runs_base(datasets, tmp_path):
     with pytest.raises(ValueError, match=r"already grown .* policies/stage_0\.pt"):
         ContinualLearner(scenario, preset("imanip"), datasets, offline_evaluator(datasets), tmp_path / "im2", cfg,
                          log=lambda *_: None).run()
+
+
+def test_a_stage_records_what_its_evaluation_read_from_the_cache_and_how_long_it_took(datasets, tmp_path):
+    offline = offline_evaluator(datasets)
+
+    def evaluate(module, skills, **_):  # s0's answer read back, as sim_evaluator marks it
+        return {s: dict(success=float(r), cached=True) if s == "s0" else r for s, r in offline(module, skills).items()}
+
+    scenario = Scenario.parse("B1-1N1", ["s0", "s1"])
+    doc = ContinualLearner(scenario, preset("finetune"), datasets, evaluate, tmp_path, _config(2),
+                           log=lambda *_: None).run()
+    assert [st.get("cached") for st in doc["stages"]] == [["s0"], ["s0"]]
+    assert all(0 <= st["eval_seconds"] <= st["seconds"] for st in doc["stages"])

@@ -172,7 +172,8 @@ def test_a_skill_is_evaluated_once_across_evaluators_sharing_a_folder(tmp_path, 
     module.add_prompts(["new_skill"])  # a later stage's growth, before it trained anything
     again = simulator.sim_evaluator(2, cache_dir=tmp_path, log=said.append)(module, [SKILL, OTHER])
     assert fake_episodes == [[SKILL], [OTHER]], "the stored skill is read, the other one evaluated"
-    assert again[SKILL] == {k: v for k, v in first[SKILL].items() if k != "videos"}
+    assert again[SKILL] == dict({k: v for k, v in first[SKILL].items() if k != "videos"}, cached=True)
+    assert "cached" not in again[OTHER], "an episode run now is not marked as read"
     assert again[OTHER]["success"] == 1.0 and again[OTHER]["per_episode_seed"] == [EVAL_SEED_BASE, EVAL_SEED_BASE + 1]
     assert len(said) == 1 and said[0].startswith(f"evaluation cache: {SKILL} from {tmp_path / SKILL}")
     assert sorted(p.parent.name for p in tmp_path.glob("*/*.json")) == sorted([SKILL, OTHER])

@@ -327,17 +327,25 @@ class ContinualLearner:
                 save_policy(module, self.out / "policies" / f"stage_{stage.index}.pt", skills=list(stage.learned),
                             stage=stage.index, method=self.method.spec(), scenario=self.scenario.spec,
                             **({"bounds": list(bounds)} if bounds is not None else {}))
-                success, outcomes = split_evaluation(self._evaluate(module, stage))
-            success, outcomes = dist_utils.broadcast_object((success, outcomes))
+                t_eval = time.perf_counter()
+                answer = self._evaluate(module, stage)
+                eval_seconds = round(time.perf_counter() - t_eval, 2)
+                success, outcomes = split_evaluation(answer)
+                cached = sorted(s for s, v in answer.items() if isinstance(v, Mapping) and v.get("cached"))
+            else:
+                eval_seconds, cached = None, []
+            success, outcomes, eval_seconds, cached = dist_utils.broadcast_object((success, outcomes, eval_seconds, cached))
             record = dict(
                 new=list(stage.new), learned=list(stage.learned), success=success,
                 trainable_params=trainable, total_params=total, steps=result.steps,
                 steps_to_plateau=result.steps_to_plateau,
                 final_loss=None if result.final_loss != result.final_loss else result.final_loss,  # NaN: no steps
-                seconds=round(time.perf_counter() - t0, 2), memory={},
+                seconds=round(time.perf_counter() - t0, 2), eval_seconds=eval_seconds, memory={},
             )
             if outcomes:
                 record["outcomes"] = outcomes
+            if cached:
+                record["cached"] = cached  # skills whose episodes the evaluation cache answered
             for p in self.plugins:
                 record.update(p.stage_record(ctx))
             results.append(record)

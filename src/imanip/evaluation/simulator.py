@@ -52,6 +52,8 @@ def sim_evaluator(episodes: int, max_keyframes: int = 25, workers=None, videos: 
         known = {} if filming else {s: lookup(fingerprints[s], s, runtime) for s in skills}
         known = {s: r for s, r in known.items() if r is not None}
         todo = [s for s in skills if s not in known]
+        # marked, so that a run can say which of its evaluations it read rather than ran
+        known = {s: dict(r, cached=True) for s, r in known.items()}
         if not todo:
             return known
         bar = tqdm(total=episodes * len(todo), desc="evaluate", unit="ep", leave=False, file=sys.stderr)
