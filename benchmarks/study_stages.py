@@ -20,6 +20,7 @@ from pathlib import Path
 
 from imanip.continual.probe import read_probe
 from imanip.files import read_json
+from imanip.report.study import base_forgetting, run_cpu_hours
 
 
 def stage_rows(run: Path) -> list[dict]:
@@ -77,13 +78,11 @@ def method_row(run: Path) -> dict:
     success before the last stage less its last, averaged over the base skills and over all old."""
     doc = read_json(run / "results.json", "results file")
     m, stages = doc["metrics"], doc["stages"]
-    cores = (doc.get("hardware") or {}).get("cores", 1)
-    base = [m["forgetting_per_skill"][k] for k in stages[0]["new"] if k in m["forgetting_per_skill"]]
     return dict(method=doc["method"], seed=doc.get("seed"), steps=len(stages) - 1, all=m["all"][1:], old=m["old"][1:],
                 new=m["new"][1:], avg_all=m["avg_all"], avg_new=m["avg_new"], forgetting=m["forgetting"], bwt=m["bwt"],
-                forgetting_base=sum(base) / len(base) if base else None,
+                forgetting_base=base_forgetting(doc),
                 params=stages[-1]["trainable_params"] if len(stages) > 1 else None,
-                cpu_hours=round(sum(st["seconds"] for st in stages) * cores / 3600, 2))
+                cpu_hours=round(run_cpu_hours(doc), 2))
 
 
 def methods_table(runs) -> str:
